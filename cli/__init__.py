@@ -1,0 +1,1 @@
+"""The ``magwarp`` command-line interface (typer)."""

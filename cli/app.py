@@ -1,0 +1,57 @@
+"""Typer application behind the ``magwarp`` command.
+
+Every expected error (bad option, unknown config key, missing file, unavailable device)
+is printed as one line on stderr with exit code 2: no traceback, no boxed usage panel.
+"""
+
+from __future__ import annotations
+
+import sys
+
+import click
+import typer
+
+from magwarp.errors import MagwarpError
+
+app = typer.Typer(
+    name="magwarp",
+    help="Train, evaluate and export RL controllers for magnetic climbing quadrupeds.",
+    no_args_is_help=True,
+    pretty_exceptions_enable=False,
+    add_completion=False,
+    rich_markup_mode=None,
+)
+
+
+@app.callback()
+def _root() -> None:
+    """magwarp: wall-climbing quadrupeds with electropermanent-magnet feet."""
+
+
+def _register() -> None:
+    from magwarp.cli import commands_sim
+
+    commands_sim.register(app)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point."""
+    _register()
+    try:
+        app(args=argv, standalone_mode=False)
+    except MagwarpError as exc:
+        _fail(str(exc))
+    except click.exceptions.Abort:
+        _fail("aborted")
+    except click.UsageError as exc:
+        _fail(exc.format_message().splitlines()[0] if exc.format_message() else str(exc))
+    except click.ClickException as exc:
+        _fail(exc.format_message())
+    except KeyboardInterrupt:
+        _fail("interrupted")
+
+
+def _fail(message: str) -> None:
+    message = " ".join(message.split())
+    print(f"magwarp: error: {message}", file=sys.stderr)
+    raise SystemExit(2)

@@ -1,0 +1,290 @@
+"""Typed configuration for every magwarp command, with dotted ``key=value`` overrides.
+
+One tree of frozen dataclasses holds every tunable number. Commands build the default tree
+(or a preset), then apply ``--set section.field=value`` overrides; unknown keys and values
+that do not parse as the field's type raise :class:`ConfigError` (a one-line message).
+``magwarp config`` prints the generated table of every key (docs/config.md).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import types
+import typing
+from dataclasses import dataclass, field
+from typing import Any
+
+from magwarp.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class SimConfig:
+    """Physics and control timing of the Newton climbing env."""
+
+    physics_dt: float = 0.0025
+    """Physics step [s]; 5 ms EPM switching = 2 steps, 0-8 ms delay = 0-3 steps."""
+    decimation: int = 8
+    """Physics steps per policy step: 8 x 2.5 ms = 20 ms (50 Hz control)."""
+    episode_length_s: float = 20.0
+    """Training episode length [s] (time-outs are bootstrapped)."""
+    kp_scale: float = 60.0
+    """S_p: joint Kp [N m/rad] = S_p x (paper's Kp in [0.4, 0.6])."""
+    kd_scale: float = 10.0
+    """S_d: joint Kd [N m s/rad] = S_d x (paper's Kd in [0.12, 0.18])."""
+    torque_limit: float = 30.0
+    """Joint torque limit [N m]."""
+    action_scale: float = 0.5
+    """Joint target = nominal + action_scale x clip(action) [rad]."""
+    action_clip: float = 4.0
+    """Raw joint actions are clipped to +-action_clip before scaling."""
+    reset_yaw_range: float = 0.5
+    """Initial heading drawn uniformly in +-reset_yaw_range [rad] about the surface normal."""
+    solver_iterations: int = 20
+    solver_ls_iterations: int = 10
+    njmax: int = 80
+    """MuJoCo constraint rows per world."""
+    nconmax: int = 24
+    """MuJoCo contacts per world."""
+    cone: str = "pyramidal"
+    graph: bool = True
+    """Capture the decimated step as a CUDA graph (CUDA only)."""
+
+
+@dataclass(frozen=True)
+class AdhesionSettings:
+    """EPM adhesion model (DESIGN.md section 3); see docs/adhesion.md."""
+
+    law: str = "reluctance"
+    """Gap law: reluctance (F0/(1+g/g0)^2) or exponential (F0 exp(-g/lambda))."""
+    f0: float = 697.0
+    g0: float = 0.36e-3
+    lam: float = 0.376e-3
+    face_points: int = 9
+    contact_tol: float = 0.5e-3
+    liftoff_height: float = 3.0e-3
+    switch_time: float = 5.0e-3
+    mode: str = "realistic"
+    """realistic, or ideal (the paper's 'w/o modeling')."""
+    alignment: str = "continuous"
+    """continuous (per-point gap law), or binary (force only when flush)."""
+    epm_rule: str = "sim"
+    """sim (DESIGN.md section 3), or hardware (ON unless c~ < 0.5 for > 20 ms)."""
+    hw_release_time: float = 0.02
+    patches: str = ""
+    """Non-ferromagnetic rectangles 'x0:y0:x1:y1[,...]' [m], shared by all worlds."""
+    file: str = ""
+    """Optional TOML with fitted gap-law parameters (magwarp fit-adhesion)."""
+
+
+@dataclass(frozen=True)
+class CommandSettings:
+    vx: tuple[float, float] = (-0.5, 0.5)
+    vy: tuple[float, float] = (-0.3, 0.3)
+    wz: tuple[float, float] = (-0.5, 0.5)
+    standing_fraction: float = 0.1
+
+
+@dataclass(frozen=True)
+class RandomizationSettings:
+    enabled: bool = True
+    kp: tuple[float, float] = (0.4, 0.6)
+    kd: tuple[float, float] = (0.12, 0.18)
+    friction: tuple[float, float] = (0.3, 0.5)
+    noise_scale: tuple[float, float] = (1.0, 1.0)
+    action_delay_s: tuple[float, float] = (0.0, 0.008)
+    ankle_kp: tuple[float, float] = (0.04, 0.06)
+    ankle_kd: tuple[float, float] = (0.0005, 0.0015)
+    ori_bias: float = 0.05
+
+
+@dataclass(frozen=True)
+class ObservationSettings:
+    history: int = 3
+    """Control steps of measured joint position/velocity history (t-1 .. t-h)."""
+    filter_alpha: float = 0.35
+    noise: bool = True
+
+
+@dataclass(frozen=True)
+class RewardSettings:
+    variant: str = "default"
+    """default (documented working scales) or literal (the paper's printed constants)."""
+
+
+@dataclass(frozen=True)
+class CurriculumSettings:
+    flat_end: int = 1200
+    theta_ramp: int = 20000
+    p_start: int = 21200
+    p_ramp: int = 13800
+    p_final: float = 0.85
+    kappa_base: float = 0.99975
+    smooth_start: int = 1000
+    curriculum: bool = True
+    """False = the paper's 'w/o curriculum' (wall and adhesion from t = 0)."""
+    probabilistic: bool = True
+    """False = the paper's 'w/o probabilistic adhesion' (Prob_attach = 1)."""
+
+
+@dataclass(frozen=True)
+class EnvConfig:
+    num_worlds: int = 16
+    device: str = "cpu"
+    seed: int = 0
+    theta_deg: float | None = None
+    """Fixed gravity rotation [deg]; None = driven by the curriculum."""
+    p_attach: float | None = None
+    """Fixed Prob_attach; None = driven by the curriculum."""
+    sim: SimConfig = field(default_factory=SimConfig)
+    adhesion: AdhesionSettings = field(default_factory=AdhesionSettings)
+    commands: CommandSettings = field(default_factory=CommandSettings)
+    randomization: RandomizationSettings = field(default_factory=RandomizationSettings)
+    observations: ObservationSettings = field(default_factory=ObservationSettings)
+    reward: RewardSettings = field(default_factory=RewardSettings)
+    curriculum: CurriculumSettings = field(default_factory=CurriculumSettings)
+
+
+# --------------------------------------------------------------------------- overrides
+
+
+def _parse_value(text: str, annotation: Any, key: str) -> Any:
+    origin = typing.get_origin(annotation)
+    args = typing.get_args(annotation)
+    if origin in (typing.Union, types.UnionType):
+        if text.strip().lower() in ("none", "null") and type(None) in args:
+            return None
+        inner = [a for a in args if a is not type(None)]
+        return _parse_value(text, inner[0], key)
+    if annotation is bool:
+        low = text.strip().lower()
+        if low in ("1", "true", "yes", "on"):
+            return True
+        if low in ("0", "false", "no", "off"):
+            return False
+        raise ConfigError(f"--set {key}: expected true/false, got {text!r}")
+    if annotation is int:
+        try:
+            return int(text)
+        except ValueError:
+            raise ConfigError(f"--set {key}: expected an integer, got {text!r}") from None
+    if annotation is float:
+        try:
+            return float(text)
+        except ValueError:
+            raise ConfigError(f"--set {key}: expected a number, got {text!r}") from None
+    if annotation is str:
+        return text
+    if origin is tuple:
+        parts = [p for p in text.replace("(", "").replace(")", "").split(",") if p.strip()]
+        if len(parts) != len(args):
+            raise ConfigError(
+                f"--set {key}: expected {len(args)} comma-separated values, got {text!r}"
+            )
+        return tuple(_parse_value(p.strip(), a, key) for p, a in zip(parts, args, strict=True))
+    raise ConfigError(f"--set {key}: unsupported field type {annotation!r}")
+
+
+def _field_types(cls: type) -> dict[str, Any]:
+    hints = typing.get_type_hints(cls)
+    return {f.name: hints[f.name] for f in dataclasses.fields(cls)}
+
+
+def apply_override(cfg: Any, key: str, text: str) -> Any:
+    """Return a copy of the dataclass tree ``cfg`` with dotted ``key`` set from ``text``."""
+    head, _, rest = key.partition(".")
+    types_ = _field_types(type(cfg))
+    if head not in types_:
+        raise ConfigError(f"unknown config key {key!r} (see `magwarp config` for the list)")
+    current = getattr(cfg, head)
+    if rest:
+        if not dataclasses.is_dataclass(current):
+            raise ConfigError(f"unknown config key {key!r} ({head!r} has no sub-keys)")
+        return dataclasses.replace(cfg, **{head: apply_override(current, rest, text)})
+    if dataclasses.is_dataclass(current):
+        raise ConfigError(f"config key {key!r} is a section; set one of its fields")
+    return dataclasses.replace(cfg, **{head: _parse_value(text, types_[head], key)})
+
+
+def apply_overrides(cfg: Any, items: list[str] | tuple[str, ...]) -> Any:
+    """Apply ``key=value`` strings in order."""
+    for item in items:
+        key, sep, value = item.partition("=")
+        if not sep or not key.strip():
+            raise ConfigError(f"malformed --set {item!r}: expected key=value")
+        cfg = apply_override(cfg, key.strip(), value.strip())
+    return cfg
+
+
+def flatten(cfg: Any, prefix: str = "") -> dict[str, Any]:
+    """Dotted key -> value for every leaf field."""
+    out: dict[str, Any] = {}
+    for f in dataclasses.fields(cfg):
+        value = getattr(cfg, f.name)
+        name = f"{prefix}{f.name}"
+        if dataclasses.is_dataclass(value):
+            out.update(flatten(value, name + "."))
+        else:
+            out[name] = value
+    return out
+
+
+def to_dict(cfg: Any) -> dict[str, Any]:
+    return dataclasses.asdict(cfg)
+
+
+def from_dict(cls: type, data: dict[str, Any]) -> Any:
+    """Rebuild a dataclass tree from :func:`to_dict` output (lists become tuples)."""
+    kwargs = {}
+    types_ = _field_types(cls)
+    for name, value in data.items():
+        if name not in types_:
+            raise ConfigError(f"unknown config key {name!r} in saved config")
+        ann = types_[name]
+        if dataclasses.is_dataclass(ann):
+            kwargs[name] = from_dict(ann, value)
+        elif isinstance(value, list):
+            kwargs[name] = tuple(value)
+        else:
+            kwargs[name] = value
+    return cls(**kwargs)
+
+
+def config_hash(cfg: Any) -> str:
+    import hashlib
+
+    blob = json.dumps(to_dict(cfg), sort_keys=True, default=str).encode()
+    return hashlib.sha256(blob).hexdigest()[:16]
+
+
+def describe(cls: type, prefix: str = "") -> list[tuple[str, str, str, str]]:
+    """(key, type, default, doc) rows for the generated config table."""
+    import ast
+    import inspect
+    import textwrap
+
+    docs: dict[str, str] = {}
+    try:
+        tree = ast.parse(textwrap.dedent(inspect.getsource(cls)))
+        body = tree.body[0].body  # type: ignore[attr-defined]
+        for node, nxt in zip(body, [*body[1:], None], strict=True):
+            if (
+                isinstance(node, ast.AnnAssign)
+                and isinstance(node.target, ast.Name)
+                and isinstance(nxt, ast.Expr)
+                and isinstance(nxt.value, ast.Constant)
+                and isinstance(nxt.value.value, str)
+            ):
+                docs[node.target.id] = " ".join(nxt.value.value.split())
+    except (OSError, TypeError):
+        pass
+    rows = []
+    default = cls()
+    for name, ann in _field_types(cls).items():
+        value = getattr(default, name)
+        if dataclasses.is_dataclass(value):
+            rows.extend(describe(type(value), f"{prefix}{name}."))
+        else:
+            tname = getattr(ann, "__name__", str(ann)).replace("typing.", "")
+            rows.append((f"{prefix}{name}", tname, repr(value), docs.get(name, "")))
+    return rows

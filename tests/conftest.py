@@ -1,0 +1,30 @@
+"""Shared pytest setup: a stable Warp kernel cache and quiet module loading."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import pytest
+
+os.environ.setdefault("WARP_CACHE_PATH", str(Path(__file__).resolve().parent.parent / ".warpcache"))
+
+
+@pytest.fixture(scope="session", autouse=True)
+def _warp_quiet():
+    try:
+        import warp as wp
+    except ImportError:  # pragma: no cover - warp is a hard dependency
+        yield
+        return
+    wp.config.quiet = True
+    wp.init()
+    yield
+
+
+@pytest.fixture
+def rng():
+    """A seeded NumPy generator."""
+    import numpy as np
+
+    return np.random.default_rng(1234)
