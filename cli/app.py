@@ -8,8 +8,12 @@ from __future__ import annotations
 
 import sys
 
-import click
 import typer
+
+try:  # typer >= 0.17 vendors click
+    from typer._click import exceptions as _click_exc
+except ImportError:  # pragma: no cover - older typer uses click itself
+    from click import exceptions as _click_exc
 
 from magwarp.errors import MagwarpError
 
@@ -41,11 +45,11 @@ def main(argv: list[str] | None = None) -> None:
         app(args=argv, standalone_mode=False)
     except MagwarpError as exc:
         _fail(str(exc))
-    except click.exceptions.Abort:
-        _fail("aborted")
-    except click.UsageError as exc:
+    except _click_exc.NoArgsIsHelpError as exc:
+        print(exc.format_message())
+    except _click_exc.UsageError as exc:
         _fail(exc.format_message().splitlines()[0] if exc.format_message() else str(exc))
-    except click.ClickException as exc:
+    except _click_exc.ClickException as exc:
         _fail(exc.format_message())
     except KeyboardInterrupt:
         _fail("interrupted")

@@ -184,6 +184,10 @@ def _adhesion_step_kernel(
     activation_threshold: float,
     recognition_threshold: float,
     dt: float,
+    approach_limit: int,
+    approach_allowance: float,
+    body_qd: wp.array(dtype=wp.spatial_vector),
+    body_mass: wp.array(dtype=float),
     epm_on: wp.array2d(dtype=wp.int32),
     epm_cmd: wp.array2d(dtype=wp.int32),
     switch_timer: wp.array2d(dtype=float),
@@ -280,6 +284,13 @@ def _adhesion_step_kernel(
     f_n = float(0.0)  # noqa: UP018
     if apply:
         num_p = patches.shape[0]
+        v_com = wp.vec3(0.0)
+        omega = wp.vec3(0.0)
+        m_foot = float(0.0)  # noqa: UP018
+        if approach_limit != 0:
+            v_com = wp.spatial_top(body_qd[b])
+            omega = wp.spatial_bottom(body_qd[b])
+            m_foot = body_mass[b]
         for k in range(num_k):
             p = wp.transform_point(X, face_points[k])
             mag = float(0.0)  # noqa: UP018
@@ -291,6 +302,11 @@ def _adhesion_step_kernel(
                     mag = f0 * face_weights[k]
             else:
                 mag = face_weights[k] * _gap_force(p[2], f0, g0, lam, law)
+            if approach_limit != 0 and p[2] > 0.0:
+                # speculative bound: no more pull than closes this point's gap in one step
+                closing = -(v_com + wp.cross(omega, p - com_w))[2]
+                cap = face_weights[k] * m_foot * ((p[2] + approach_allowance) / dt - closing) / dt
+                mag = wp.min(mag, wp.max(cap, 0.0))
             for j in range(num_p):
                 r = patches[j]
                 pw = patch_world[j]
@@ -339,6 +355,8 @@ def adhesion_step(
     patch_world: wp.array,
     dt: float,
     body_f: wp.array,
+    body_qd: wp.array | None = None,
+    body_mass: wp.array | None = None,
 ) -> None:
     """Advance the attachment state machine one physics step and add magnetic wrenches.
 
@@ -361,8 +379,18 @@ def adhesion_step(
         dt: physics step [s].
         body_f: (B,) spatial_vector (fx, fy, fz, tx, ty, tz), world frame about the COM;
             each applying foot's wrench is ADDED (atomic).
+        body_qd: (B,) spatial_vector twists (v_com, omega), world; body_mass: (B,) [kg].
+            Required with ``cfg.approach_limit``: a sample point above the surface gets at
+            most the pull that closes its gap in one step (see the twin's docstring).
     """
     W = foot_body.shape[0]
+    limit = int(bool(cfg.approach_limit))
+    if limit and (body_qd is None or body_mass is None):
+        raise ValueError("cfg.approach_limit needs body_qd and body_mass")
+    if body_qd is None:
+        body_qd = wp.zeros(1, dtype=wp.spatial_vector, device=body_q.device)
+    if body_mass is None:
+        body_mass = wp.zeros(1, dtype=float, device=body_q.device)
     wp.launch(
         _adhesion_step_kernel,
         dim=(W, 4),
@@ -395,6 +423,10 @@ def adhesion_step(
             float(cfg.activation_threshold),
             float(cfg.recognition_threshold),
             float(dt),
+            limit,
+            float(cfg.approach_allowance),
+            body_qd,
+            body_mass,
         ],
         outputs=[
             state.epm_on,

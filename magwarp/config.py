@@ -28,25 +28,23 @@ class SimConfig:
     """Physics steps per policy step: 8 x 2.5 ms = 20 ms (50 Hz control)."""
     episode_length_s: float = 20.0
     """Training episode length [s] (time-outs are bootstrapped)."""
-    kp_scale: float = 60.0
-    """S_p: joint Kp [N m/rad] = S_p x (paper's Kp in [0.4, 0.6])."""
-    kd_scale: float = 10.0
-    """S_d: joint Kd [N m s/rad] = S_d x (paper's Kd in [0.12, 0.18])."""
-    torque_limit: float = 30.0
-    """Joint torque limit [N m]."""
     action_scale: float = 0.5
     """Joint target = nominal + action_scale x clip(action) [rad]."""
     action_clip: float = 4.0
     """Raw joint actions are clipped to +-action_clip before scaling."""
     reset_yaw_range: float = 0.5
     """Initial heading drawn uniformly in +-reset_yaw_range [rad] about the surface normal."""
-    solver_iterations: int = 20
-    solver_ls_iterations: int = 10
-    njmax: int = 80
-    """MuJoCo constraint rows per world."""
-    nconmax: int = 24
-    """MuJoCo contacts per world."""
-    cone: str = "pyramidal"
+    solver_iterations: int = 100
+    solver_ls_iterations: int = 50
+    njmax: int | None = None
+    """MuJoCo constraint rows per world (None: assets/robot.toml [sim])."""
+    nconmax: int | None = None
+    """MuJoCo contacts per world (None: assets/robot.toml [sim])."""
+    impratio: float = 10.0
+    """MuJoCo frictional-to-normal impedance ratio: > 1 makes sticking friction stiffer
+    (less creep of a magnet-loaded foot under a sustained shear load)."""
+    cone: str | None = None
+    """Friction cone, pyramidal or elliptic (None: assets/robot.toml [sim])."""
     graph: bool = True
     """Capture the decimated step as a CUDA graph (CUDA only)."""
 
@@ -60,7 +58,6 @@ class AdhesionSettings:
     f0: float = 697.0
     g0: float = 0.36e-3
     lam: float = 0.376e-3
-    face_points: int = 9
     contact_tol: float = 0.5e-3
     liftoff_height: float = 3.0e-3
     switch_time: float = 5.0e-3
@@ -71,6 +68,9 @@ class AdhesionSettings:
     epm_rule: str = "sim"
     """sim (DESIGN.md section 3), or hardware (ON unless c~ < 0.5 for > 20 ms)."""
     hw_release_time: float = 0.02
+    approach_limit: bool = True
+    """Cap the pull on sample points above the surface to what closes their gap in one
+    physics step (a speculative bound: a discrete step never drives a foot through)."""
     patches: str = ""
     """Non-ferromagnetic rectangles 'x0:y0:x1:y1[,...]' [m], shared by all worlds."""
     file: str = ""

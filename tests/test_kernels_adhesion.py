@@ -70,6 +70,8 @@ class Scene:
         self.body_q = np.tile(pose_on_rim(0.0, lift=0.02), (self.B, 1))
         self.patches = np.zeros((0, 4))
         self.patch_world = np.zeros(0, np.int32)
+        self.body_qd = rng.normal(0.0, 0.05, (self.B, 6))
+        self.body_mass = rng.uniform(0.1, 0.3, self.B)
 
     def set_feet(self, q: np.ndarray) -> None:
         self.body_q[self.foot_body.reshape(-1)] = np.asarray(q).reshape(-1, 7)
@@ -113,6 +115,8 @@ class Scene:
             wp.array(self.patch_world, dtype=wp.int32, device=DEV),
             dt,
             body_f,
+            wp.array(self.body_qd.astype(np.float32), dtype=wp.spatial_vector, device=DEV),
+            wp.array(self.body_mass.astype(np.float32), dtype=float, device=DEV),
         )
         got = self.state.numpy()
         bf = body_f.numpy().astype(np.float64)
@@ -120,7 +124,7 @@ class Scene:
             self.ref, bf_ref = adhesion_step_ref(
                 self.ref, cfg, self.body_q, self.body_com, self.foot_body, self.pts, self.w,
                 self.normal, magnet, cprob, use_geo, u, prob, enabled, self.patches,
-                self.patch_world, dt, bf0,
+                self.patch_world, dt, bf0, self.body_qd, self.body_mass,
             )  # fmt: skip
             compare(got, self.ref, bf, bf_ref)
         return got, bf
@@ -231,6 +235,7 @@ CONFIGS = {
     "binary": AdhesionConfig(alignment=ALIGN_BINARY),
     "ideal": AdhesionConfig(mode=MODE_IDEAL),
     "hardware": AdhesionConfig(epm_rule=RULE_HARDWARE),
+    "approach_limit": AdhesionConfig(approach_limit=True),
 }
 
 
@@ -530,3 +535,25 @@ def test_reset_draws_again_on_surface():
     np.testing.assert_array_equal(st["touchdown_event"], [[1] * 4, [0] * 4])
     np.testing.assert_array_equal(st["draw_ok"], [[1] * 4, [0] * 4])
     np.testing.assert_array_equal(st["failed_count"], [[0] * 4, [1] * 4])
+
+
+def test_approach_limit_caps_pull_of_a_hovering_foot():
+    """A foot at rest 1 mm off gets at most m g / dt^2; touching, it gets the full law."""
+    cfg = AdhesionConfig(approach_limit=True, contact_tol=1.5e-3, approach_allowance=0.2e-3)
+    sc = attached_scene()
+    sc.body_qd[:] = 0.0
+    sc.body_mass[:] = 0.2
+    sc.set_feet(np.tile(pose_on_rim(0.0, lift=1.0e-3), (1, 4, 1)))
+    for _ in range(3):
+        got, _ = sc.step(cfg)
+    cap = 0.2 * (1.0e-3 + cfg.approach_allowance) / DT**2
+    assert cap < gap_force(1.0e-3)
+    np.testing.assert_allclose(got["force_n"], cap, rtol=1e-3)
+    sc.set_feet(np.tile(pose_on_rim(0.0, lift=-0.1e-3), (1, 4, 1)))
+    got, _ = sc.step(cfg)
+    np.testing.assert_allclose(got["force_n"], 697.0, rtol=1e-4)
+    # approaching at the speed that closes the gap in one step: no pull at all
+    sc.set_feet(np.tile(pose_on_rim(0.0, lift=1.0e-3), (1, 4, 1)))
+    sc.body_qd[:, 2] = -(1.0e-3 + cfg.approach_allowance) / DT
+    got, _ = sc.step(cfg)
+    np.testing.assert_allclose(got["force_n"], 0.0, atol=1e-2)

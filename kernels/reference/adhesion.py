@@ -127,6 +127,8 @@ class AdhesionConfig:
     hw_release_time: float = 0.02  # hardware rule: off after c~ < thr for longer [s]
     activation_threshold: float = 0.5  # a_magnet >= this: magnet requested
     recognition_threshold: float = 0.5  # c~ >= this: contact recognised
+    approach_limit: bool = False  # cap the pull on points not yet touching (docs/adhesion.md)
+    approach_allowance: float = 0.5e-3  # [m] penetration the capped pull may cause
 
 
 def new_adhesion_state_ref(num_worlds: int) -> dict[str, np.ndarray]:
@@ -204,6 +206,8 @@ def adhesion_step_ref(
     patch_world: np.ndarray,
     dt: float,
     body_f: np.ndarray | None = None,
+    body_qd: np.ndarray | None = None,
+    body_mass: np.ndarray | None = None,
 ) -> tuple[dict[str, np.ndarray], np.ndarray]:
     """One physics step of the adhesion model for W worlds x 4 feet (twin of ``adhesion_step``).
 
@@ -223,6 +227,11 @@ def adhesion_step_ref(
             world index or -1 for all.
         dt: step [s].
         body_f: (B, 6) wrenches to add to (a copy is returned); zeros if None.
+        body_qd: (B, 6) body twists (v_com_world, omega_world) and body_mass: (B,) [kg],
+            used only with ``cfg.approach_limit``: a point above the surface (g > 0) gets at
+            most ``w m ((g + allowance) / dt - s) / dt`` (s = its closing speed): the pull
+            that closes its gap in one step with at most ``cfg.approach_allowance`` of
+            overshoot, so a discrete step never drives the foot through the surface.
 
     Returns:
         ``(new_state, body_f)``: the updated state dict (same fields, outputs included,
@@ -293,11 +302,18 @@ def adhesion_step_ref(
         per_pt = np.where(flush[..., None] == 1, cfg.f0 * w, 0.0)
     else:
         per_pt = w * gap_force_law(gaps, cfg.law, cfg.f0, cfg.g0, cfg.lam)
+    com_w = transform_points(bq, np.asarray(body_com, np.float64)[fb])  # (W, 4, 3)
+    if cfg.approach_limit:
+        qd = np.asarray(body_qd, np.float64)[fb]  # (W, 4, 6)
+        v_pt = qd[:, :, None, :3] + np.cross(qd[:, :, None, 3:], pts - com_w[:, :, None, :])
+        closing = -v_pt[..., 2]
+        m_pt = w * np.asarray(body_mass, np.float64)[fb][..., None]
+        cap = np.maximum(m_pt * ((z + cfg.approach_allowance) / dt - closing) / dt, 0.0)
+        per_pt = np.where(z > 0.0, np.minimum(per_pt, cap), per_pt)
     worlds = np.broadcast_to(np.arange(W)[:, None, None], z.shape)
     per_pt = np.where(_points_in_patches(pts[..., :2], worlds, patches, patch_world), 0.0, per_pt)
     per_pt = np.where(apply[..., None], per_pt, 0.0)
 
-    com_w = transform_points(bq, np.asarray(body_com, np.float64)[fb])  # (W, 4, 3)
     fvec = np.zeros((*per_pt.shape, 3))
     fvec[..., 2] = -per_pt
     torque = np.cross(pts - com_w[:, :, None, :], fvec).sum(axis=2)

@@ -1,0 +1,684 @@
+"""The climbing env: N worlds of the magnetic quadruped on the plane z = 0, in one Newton model.
+
+Floor, wall and ceiling differ only in gravity, g(theta) = R_y(theta) (0, 0, -9.81). Each
+control step runs ``decimation`` physics steps of Newton's SolverMuJoCo with the solver's
+implicit joint PD, the EPM adhesion kernel adding each foot's magnetic wrench before every
+physics step; then it measures the state, computes every reward term, the terminations
+and the observations, and resets the worlds that ended. Everything the learner reads is a
+torch tensor that shares memory with a Warp array (``wp.to_torch``): no copies, and on
+CUDA no host synchronisation inside the step, which is captured as one CUDA graph.
+
+Episode randomization that changes model properties (PD and ankle gains, friction) is
+written at resets, outside the graph, followed by ``notify_model_changed``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import newton
+import numpy as np
+import torch
+import warp as wp
+
+from magwarp.config import EnvConfig
+from magwarp.errors import ConfigError, DeviceError
+from magwarp.kernels import adhesion as kadh
+from magwarp.kernels import commands as kcmd
+from magwarp.kernels import curriculum as kcur
+from magwarp.kernels import observations as kobs
+from magwarp.kernels import random as krng
+from magwarp.kernels import randomization as kdr
+from magwarp.kernels import rewards as krew
+from magwarp.kernels import state as kst
+from magwarp.kernels import termination as kterm
+from magwarp.kernels.reference import adhesion as ref_adh
+from magwarp.kernels.reference.commands import CommandRanges
+from magwarp.kernels.reference.curriculum import (
+    CurriculumSchedule,
+    prob_attach_schedule,
+    theta_schedule,
+)
+from magwarp.kernels.reference.observations import observation_layout
+from magwarp.kernels.reference.randomization import DOMAIN_UNIFORMS, RandomizationRanges
+from magwarp.kernels.reference.rewards import REWARD_TERMS, RewardParams
+from magwarp.kernels.reference.termination import TerminationParams
+from magwarp.robot import RobotLayout, build_scene, load_params, make_solver
+
+NUM_ACTIONS = 16
+ESTIMATOR_TARGETS = ("base_lin_vel", 3), ("foot_height", 4), ("contact", 4)
+PRIVILEGED_SIZE = 3 + 3 + 4 + 4 + 4 + 4 + 1 + 2 + 2 + 3
+"""true base lin vel (3) and ang vel (3) in the heading frame, foot heights (4), contacts
+(4), attachment (4), adhesion force / F0 (4), friction (1), joint kp, kd (2), ankle kp, kd
+(2, x1/0.05 and x1/0.001), gravity direction in the base frame (3)."""
+
+_LAWS = {"reluctance": ref_adh.LAW_RELUCTANCE, "exponential": ref_adh.LAW_EXPONENTIAL}
+_MODES = {"realistic": ref_adh.MODE_REALISTIC, "ideal": ref_adh.MODE_IDEAL}
+_ALIGN = {"continuous": ref_adh.ALIGN_CONTINUOUS, "binary": ref_adh.ALIGN_BINARY}
+_RULES = {"sim": ref_adh.RULE_SIM, "hardware": ref_adh.RULE_HARDWARE}
+
+
+def _choice(table: dict[str, int], value: str, key: str) -> int:
+    if value not in table:
+        raise ConfigError(f"{key} must be one of {', '.join(table)}, got {value!r}")
+    return table[value]
+
+
+def parse_patches(spec: str) -> np.ndarray:
+    """Rectangles ``x0:y0:x1:y1[,...]`` [m] -> (P, 4) float32 array (corners sorted)."""
+    rows = []
+    for item in filter(None, (s.strip() for s in spec.split(","))):
+        parts = item.split(":")
+        if len(parts) != 4:
+            raise ConfigError(f"patch {item!r}: expected x0:y0:x1:y1 in metres")
+        try:
+            x0, y0, x1, y1 = (float(p) for p in parts)
+        except ValueError:
+            raise ConfigError(f"patch {item!r}: expected numbers") from None
+        rows.append([min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1)])
+    return np.asarray(rows, dtype=np.float32).reshape(-1, 4)
+
+
+def adhesion_config(cfg: EnvConfig) -> ref_adh.AdhesionConfig:
+    """The kernel-level adhesion configuration of an env config (fitted file applied)."""
+    a = cfg.adhesion
+    f0, g0, lam, law = a.f0, a.g0, a.lam, a.law
+    if a.file:
+        from magwarp.adhesion_params import load_adhesion_file
+
+        fitted = load_adhesion_file(a.file)
+        law = fitted.get("law", law)
+        f0 = fitted.get("f0", f0)
+        g0 = fitted.get("g0", g0)
+        lam = fitted.get("lam", lam)
+    return ref_adh.AdhesionConfig(
+        law=_choice(_LAWS, law, "adhesion.law"),
+        f0=f0,
+        g0=g0,
+        lam=lam,
+        contact_tol=a.contact_tol,
+        liftoff_height=a.liftoff_height,
+        switch_time=a.switch_time,
+        mode=_choice(_MODES, a.mode, "adhesion.mode"),
+        alignment=_choice(_ALIGN, a.alignment, "adhesion.alignment"),
+        epm_rule=_choice(_RULES, a.epm_rule, "adhesion.epm_rule"),
+        hw_release_time=a.hw_release_time,
+        approach_limit=a.approach_limit,
+    )
+
+
+def resolve_device(name: str) -> str:
+    """Check that a device exists here; ``cuda`` means the first CUDA device."""
+    wp.init()
+    if name.startswith("cuda"):
+        if not wp.is_cuda_available():
+            raise DeviceError(f"device {name!r} requested but no CUDA GPU is available here")
+        return "cuda:0" if name == "cuda" else name
+    if name != "cpu":
+        raise DeviceError(f"unknown device {name!r} (use cpu or cuda)")
+    return "cpu"
+
+
+@dataclass
+class StepBuffers:
+    """Per-world Warp arrays the step reads and writes (allocated once)."""
+
+    def __init__(self, num_worlds: int, layout, device: str):
+        W = num_worlds
+        z = lambda shape, dt=wp.float32: wp.zeros(shape, dtype=dt, device=device)  # noqa: E731
+        self.actions = z((W, NUM_ACTIONS))
+        self.contact_prob = z((W, 4))
+        self.feedforward = z((W, 12))
+        self.act, self.act_prev, self.act_prev2 = z((W, 12)), z((W, 12)), z((W, 12))
+        self.magnet = z((W, 4))
+        self.target, self.target_prev, self.target_applied = z((W, 12)), z((W, 12)), z((W, 12))
+        self.target_hist = z((W, 2, 12))
+        self.q_hist = z((W, layout.history, 12))
+        self.qd_hist = z((W, layout.history, 12))
+        self.qd_prev = z((W, 12))
+        self.tau = z((W, 12))
+        m = {}
+        for name in ("base_pos", "base_lin_vel_w", "base_lin_vel_h", "base_ang_vel_h", "base_up",
+                     "gravity_b", "ang_vel_b"):  # fmt: skip
+            m[name] = z(W, wp.vec3)
+        m["base_min_z"] = z(W)
+        m["finite"] = z(W, wp.int32)
+        m["foot_pos_b"] = z((W, 4), wp.vec3)
+        m["foot_vel"] = z((W, 4), wp.vec3)
+        m["foot_z"] = z((W, 4))
+        m["q"], m["qd"], m["qdd"] = z((W, 12)), z((W, 12)), z((W, 12))
+        self.meas = m
+        self.phase = z((W, 4))
+        self.swing = z((W, 4), wp.int32)
+        self.command = z(W, wp.vec3)
+        self.ep_time = z(W)
+        self.all_attached_time = z(W)
+        # outputs
+        self.obs = z((W, layout.proprio_size))
+        self.obs_filter = z((W, layout.proprio_size))
+        self.privileged = z((W, PRIVILEGED_SIZE))
+        self.estimator_target = z((W, 11))
+        self.terms = z((W, len(REWARD_TERMS)))
+        self.factor = z(W)
+        self.reward = z(W)
+        self.fell, self.stuck, self.time_out = z(W, wp.int32), z(W, wp.int32), z(W, wp.int32)
+        self.done, self.cause = z(W, wp.int32), z(W, wp.int32)
+        self.reset_mask = z(W, wp.int32)
+        self.first_step = z(W, wp.int32)
+        self.fk_mask = z(W, wp.bool)
+        # randomness: one RNG stream per world
+        self.rng = z(W, wp.uint32)
+        self.u_adhesion = z((W, 4))
+        self.u_noise = z((W, max(layout.n_noise, 1)))
+        self.u_reset = z((W, DOMAIN_UNIFORMS + 5))
+        # episode parameters (domain randomization)
+        self.kp, self.kd = z(W), z(W)
+        self.kp_abs, self.kd_abs = z(W), z(W)
+        self.friction, self.noise_scale = z(W), z(W)
+        self.delay_steps = z(W, wp.int32)
+        self.ankle_kp, self.ankle_kd = z(W), z(W)
+        self.ori_bias = z(W, wp.vec3)
+        # schedule values, in device arrays so graph replays see them change
+        self.iteration = z(1, wp.int32)
+        self.sched_theta, self.sched_p, self.sched_kappa = z(1), z(1), z(1)
+        self.sched_adhesion_on, self.sched_smooth_on = z(1, wp.int32), z(1, wp.int32)
+        self.theta = z(W)
+        self.prob_attach = z(W)
+        self.adhesion_on = z(W, wp.int32)
+
+
+class ClimbEnv:
+    """Batched climbing env. Actions (W, 16): 12 joint actions then 4 magnet commands.
+
+    Torch views (shared memory): ``obs`` (W, P) proprioceptive observation,
+    ``privileged`` (W, PRIVILEGED_SIZE), ``estimator_target`` (W, 11), ``reward`` (W,),
+    ``terms`` (W, 16) reward terms in ``REWARD_TERMS`` order, ``done``, ``time_out``,
+    ``fell``, ``stuck`` (W,) int32, ``actions`` (W, 16) input buffer.
+    """
+
+    num_actions = NUM_ACTIONS
+    term_names = REWARD_TERMS
+
+    def __init__(self, cfg: EnvConfig | None = None, *, iteration: int = 0):
+        cfg = cfg or EnvConfig()
+        self._validate(cfg)
+        self.cfg = cfg
+        self.device = resolve_device(cfg.device)
+        self.num_worlds = W = cfg.num_worlds
+        sim = cfg.sim
+        self.physics_dt = sim.physics_dt
+        self.decimation = sim.decimation
+        self.control_dt = sim.physics_dt * sim.decimation
+        self.max_episode_steps = round(sim.episode_length_s / self.control_dt)
+        # time-out on the step that reaches the episode length (float32 time sums round)
+        self._horizon = (self.max_episode_steps - 0.5) * self.control_dt
+        self.robot = load_params()
+        self.layout = observation_layout(cfg.observations.history, cfg.observations.filter_alpha)
+        self.estimator_offset = self.layout.estimator_offset
+        self.adhesion_cfg = adhesion_config(cfg)
+        self.schedule = self._schedule(cfg)
+        self.reward_params = self._reward_params(cfg)
+        self.termination_params = TerminationParams()
+        self.command_ranges = CommandRanges(
+            vx=cfg.commands.vx, vy=cfg.commands.vy, wz=cfg.commands.wz,
+            standing_fraction=cfg.commands.standing_fraction,
+        )  # fmt: skip
+        r = cfg.randomization
+        self.dr_ranges = RandomizationRanges(
+            enabled=r.enabled, kp_scale=r.kp, kd_scale=r.kd, friction=r.friction,
+            noise_scale=r.noise_scale if cfg.observations.noise else (0.0, 0.0),
+            action_delay_s=r.action_delay_s, ankle_kp=r.ankle_kp, ankle_kd=r.ankle_kd,
+            ori_bias=(-r.ori_bias, r.ori_bias),
+        )  # fmt: skip
+
+        with wp.ScopedDevice(self.device):
+            self._build_sim()
+            self.buf = StepBuffers(W, self.layout, self.device)
+            self._obs_consts = kobs.ObservationConstants.create(self.layout, self.device)
+            self.adhesion = kadh.AdhesionState(W, self.device)
+            patches = parse_patches(cfg.adhesion.patches)
+            self._patches = wp.array(patches.reshape(-1, 4), dtype=wp.vec4, device=self.device)
+            self._patch_world = wp.full(len(patches), -1, dtype=wp.int32, device=self.device)
+            self._nominal_q = wp.array(self.rl.nominal_q.astype(np.float32), dtype=wp.float32)
+            krng.seed_rng(cfg.seed, self.buf.rng)
+        self._graphs: dict[tuple[int, int], object] = {}
+        self._theta_applied: float | None = None
+        self._torch_views()
+        self.set_iteration(iteration)
+        self.reset()
+
+    # ------------------------------------------------------------------ construction
+
+    @staticmethod
+    def _validate(cfg: EnvConfig) -> None:
+        if cfg.num_worlds < 1:
+            raise ConfigError(f"num_worlds must be >= 1, got {cfg.num_worlds}")
+        if not 0.0 < cfg.sim.physics_dt <= 0.0025 + 1e-12:
+            raise ConfigError("sim.physics_dt must be in (0, 2.5 ms]")
+        if cfg.sim.decimation < 1:
+            raise ConfigError("sim.decimation must be >= 1")
+        if cfg.p_attach is not None and not 0.0 <= cfg.p_attach <= 1.0:
+            raise ConfigError(f"p_attach must be in [0, 1], got {cfg.p_attach}")
+
+    @staticmethod
+    def _schedule(cfg: EnvConfig) -> CurriculumSchedule:
+        c = cfg.curriculum
+        return CurriculumSchedule(
+            flat_end=c.flat_end, theta_ramp=c.theta_ramp, p_start=c.p_start, p_ramp=c.p_ramp,
+            p_final=c.p_final, kappa_base=c.kappa_base, kappa_start=c.flat_end,
+            smooth_start=c.smooth_start, curriculum=c.curriculum,
+            probabilistic=c.probabilistic and cfg.adhesion.mode != "ideal",
+        )  # fmt: skip
+
+    @staticmethod
+    def _reward_params(cfg: EnvConfig) -> RewardParams:
+        variant = cfg.reward.variant
+        if variant not in ("default", "literal"):
+            raise ConfigError(f"reward.variant must be default or literal, got {variant!r}")
+        return RewardParams.from_variant(variant)
+
+    def _build_sim(self) -> None:
+        sim, rp = self.cfg.sim, self.robot
+        scene = build_scene(self.num_worlds, rp)
+        self.model = scene.finalize(device=self.device)
+        self.rl = rl = RobotLayout.from_model(self.model, self.num_worlds, rp)
+        self.solver = make_solver(
+            self.model,
+            rp,
+            **{k: v for k, v in (("njmax", sim.njmax), ("nconmax", sim.nconmax),
+                                 ("cone", sim.cone)) if v is not None},
+            impratio=sim.impratio,
+            iterations=sim.solver_iterations,
+            ls_iterations=sim.solver_ls_iterations,
+        )  # fmt: skip
+        self.state_0 = self.model.state()
+        self.state_1 = self.model.state()
+        self.control = self.model.control()
+        newton.eval_fk(self.model, self.model.joint_q, self.model.joint_qd, self.state_0)
+        i32 = lambda a: wp.array(np.ascontiguousarray(a, dtype=np.int32))  # noqa: E731
+        self._base_body = i32(rl.base_body)
+        self._foot_body = i32(rl.foot_bodies)
+        self._q_idx = i32(rl.actuated_q)
+        self._qd_idx = i32(rl.actuated_qd)
+        self._ankle_dof = i32(rl.ankle_qd.reshape(self.num_worlds, -1))
+        self._foot_shape = i32(rl.foot_contact_shapes.reshape(self.num_worlds, -1))
+        if np.any(rl.base_q != np.arange(self.num_worlds) * rl.coords_per_world):
+            raise RuntimeError("expected world-major joint coordinates with the free base first")
+        self._template_q = wp.array(
+            self.model.joint_q.numpy()[: rl.coords_per_world], dtype=wp.float32
+        )
+        # the same points carry the magnetic force and the foot's contact spheres
+        self._face_points = wp.array(rl.face_points, dtype=wp.vec3)
+        self._face_weights = wp.array(rl.face_weights, dtype=wp.float32)
+        self._face_normal = wp.vec3(*rl.face_normal)
+        self._face_center = wp.vec3(*rl.face_center)
+        self._base_half = wp.vec3(*rl.base_half_extents)
+
+    def _torch_views(self) -> None:
+        b = self.buf
+        t = wp.to_torch
+        self.actions = t(b.actions)
+        self.contact_prob = t(b.contact_prob)
+        self.feedforward = t(b.feedforward)
+        self.obs = t(b.obs)
+        self.privileged = t(b.privileged)
+        self.estimator_target = t(b.estimator_target)
+        self.reward = t(b.reward)
+        self.terms = t(b.terms)
+        self.factor = t(b.factor)
+        self.done = t(b.done)
+        self.time_out = t(b.time_out)
+        self.fell = t(b.fell)
+        self.stuck = t(b.stuck)
+        self.cause = t(b.cause)
+
+    # ------------------------------------------------------------------ schedule
+
+    def set_iteration(self, iteration: int) -> None:
+        """Set the curriculum's iteration: theta, Prob_attach, kappa, adhesion, smoothing."""
+        b, s = self.buf, self.schedule
+        b.iteration.fill_(int(iteration))
+        kcur.curriculum_values(
+            b.iteration, s, b.sched_theta, b.sched_p, b.sched_kappa,
+            b.sched_adhesion_on, b.sched_smooth_on,
+        )  # fmt: skip
+        if self.cfg.theta_deg is not None:
+            b.sched_theta.fill_(math.radians(self.cfg.theta_deg))
+            b.sched_adhesion_on.fill_(1)
+        if self.cfg.p_attach is not None:
+            b.sched_p.fill_(float(self.cfg.p_attach))
+        kcur.broadcast_scalar(b.sched_theta, b.theta)
+        kcur.broadcast_scalar(b.sched_p, b.prob_attach)
+        kcur.broadcast_scalar(b.sched_adhesion_on, b.adhesion_on)
+        # Gravity is a model property: rewrite it (outside any graph) only when theta moves.
+        theta = (
+            math.radians(self.cfg.theta_deg)
+            if self.cfg.theta_deg is not None
+            else float(theta_schedule(int(iteration), s))
+        )
+        if self._theta_applied is None or abs(theta - self._theta_applied) > 1e-7:
+            kcur.gravity_from_theta(b.theta, self.model.gravity)
+            self.solver.notify_model_changed(newton.ModelFlags.MODEL_PROPERTIES)
+            self._theta_applied = theta
+        self.iteration = int(iteration)
+
+    @property
+    def theta(self) -> float:
+        return float(self._theta_applied or 0.0)
+
+    @property
+    def p_attach(self) -> float:
+        if self.cfg.p_attach is not None:
+            return float(self.cfg.p_attach)
+        return float(prob_attach_schedule(self.iteration, self.schedule))
+
+    # ------------------------------------------------------------------ reset
+
+    def reset(self) -> torch.Tensor:
+        """Reset every world; returns the observation tensor."""
+        self.buf.reset_mask.fill_(1)
+        with wp.ScopedDevice(self.device):
+            self._reset_worlds()
+            self._apply_model_randomization()
+            self._observe(first=True)
+        return self.obs
+
+    def _reset_worlds(self) -> None:
+        """Reset the worlds flagged in ``reset_mask`` (capturable: no host work)."""
+        b, rl = self.buf, self.rl
+        krng.uniform_fill(b.rng, b.u_reset)
+        kst.reset_joint_state(
+            b.reset_mask, self._template_q, rl.coords_per_world, rl.dofs_per_world,
+            self.rl.nominal_height, self.cfg.sim.reset_yaw_range,
+            b.u_reset, self.state_0.joint_q, self.state_0.joint_qd, b.qd_prev, b.fk_mask,
+        )  # fmt: skip
+        newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0,
+                       mask=b.fk_mask)  # fmt: skip
+        kadh.adhesion_reset(self.adhesion, b.reset_mask)
+        kcmd.sample_commands(b.u_reset[:, DOMAIN_UNIFORMS:], b.reset_mask, self.command_ranges,
+                             b.command)  # fmt: skip
+        kdr.sample_domain(
+            b.u_reset, b.reset_mask, self.dr_ranges, self.physics_dt, b.kp, b.kd, b.friction,
+            b.noise_scale, b.delay_steps, b.ankle_kp, b.ankle_kd, b.ori_bias,
+        )  # fmt: skip
+        _reset_episode(b, self._nominal_q)
+        wp.copy(b.first_step, b.reset_mask)
+
+    def _apply_model_randomization(self) -> None:
+        """Write per-world gains and friction into the model (outside any graph)."""
+        b, act = self.buf, self.robot.actuator
+        wp.launch(
+            _write_model_params,
+            dim=self.num_worlds,
+            inputs=[b.reset_mask, b.kp, b.kd, act.kp_scale, act.kd_scale, b.ankle_kp, b.ankle_kd,
+                    b.friction, self._qd_idx, self._ankle_dof, self._foot_shape],
+            outputs=[b.kp_abs, b.kd_abs, self.model.joint_target_ke, self.model.joint_target_kd,
+                     self.model.joint_stiffness, self.model.joint_damping,
+                     self.model.shape_material_mu],
+        )  # fmt: skip
+        self.solver.notify_model_changed(
+            newton.ModelFlags.JOINT_DOF_FORCE_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES
+        )
+
+    # ------------------------------------------------------------------ step
+
+    def step(
+        self,
+        actions: torch.Tensor | None = None,
+        contact_prob: torch.Tensor | None = None,
+        feedforward: torch.Tensor | None = None,
+    ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, dict]:
+        """Advance one control step.
+
+        Args:
+            actions: (W, 16) raw policy outputs (12 joint actions, 4 magnet commands);
+                None = use what is already in ``self.actions``.
+            contact_prob: (W, 4) estimator contact probability c~; None = use the
+                simulator's (geometric) contact flag, the fallback for controllers
+                without an estimator.
+            feedforward: (W, 12) joint torques [N m] added to the PD torque (MPC).
+
+        Returns ``(obs, reward, done, extras)``; ``extras['time_out']`` flags
+        time-outs (for bootstrapping), ``extras['terms']`` the reward terms.
+        """
+        if actions is not None and actions.data_ptr() != self.actions.data_ptr():
+            self.actions.copy_(actions)
+        use_geometric = 1 if contact_prob is None else 0
+        if contact_prob is not None and contact_prob.data_ptr() != self.contact_prob.data_ptr():
+            self.contact_prob.copy_(contact_prob)
+        use_ff = 0
+        if feedforward is not None:
+            use_ff = 1
+            if feedforward.data_ptr() != self.feedforward.data_ptr():
+                self.feedforward.copy_(feedforward)
+        with wp.ScopedDevice(self.device):
+            key = (use_geometric, use_ff)
+            if self.cfg.sim.graph and wp.get_device(self.device).is_cuda:
+                graph = self._graphs.get(key)
+                if graph is None:
+                    with wp.ScopedCapture() as capture:
+                        self._step_body(use_geometric, use_ff)
+                    graph = self._graphs[key] = capture.graph
+                wp.capture_launch(graph)
+            else:
+                self._step_body(use_geometric, use_ff)
+            if self.cfg.randomization.enabled:
+                self._apply_model_randomization()
+        extras = {"time_out": self.time_out, "terms": self.terms, "factor": self.factor,
+                  "fell": self.fell, "stuck": self.stuck, "cause": self.cause}  # fmt: skip
+        return self.obs, self.reward, self.done, extras
+
+    def _step_body(self, use_geometric: int, use_ff: int) -> None:
+        b, _rl, sim = self.buf, self.rl, self.cfg.sim
+        kst.process_actions(
+            b.actions, self._nominal_q, sim.action_scale, sim.action_clip, b.act, b.act_prev,
+            b.act_prev2, b.magnet, b.target, b.target_prev, b.target_hist,
+        )  # fmt: skip
+        if use_ff:
+            kst.write_feedforward(b.feedforward, self._qd_idx, self.robot.actuator.effort_limit,
+                                  self.control.joint_f)  # fmt: skip
+        else:
+            b.feedforward.zero_()
+            self.control.joint_f.zero_()
+        for k in range(self.decimation):
+            kst.delayed_targets(k, b.delay_steps, b.target, b.target_prev, self._q_idx,
+                                self.control.joint_target_q, b.target_applied)  # fmt: skip
+            krng.uniform_fill(b.rng, b.u_adhesion)
+            self.state_0.clear_forces()
+            kadh.adhesion_step(
+                self.adhesion, self.adhesion_cfg, self.state_0.body_q, self.model.body_com,
+                self._foot_body, self._face_points, self._face_weights, self._face_normal,
+                b.magnet, b.contact_prob, use_geometric, b.u_adhesion, b.prob_attach,
+                b.adhesion_on, self._patches, self._patch_world, self.physics_dt,
+                self.state_0.body_f, self.state_0.body_qd, self.model.body_mass,
+            )  # fmt: skip
+            self.solver.step(self.state_0, self.state_1, self.control, None, self.physics_dt)
+            self.state_0, self.state_1 = self.state_1, self.state_0
+        wp.launch(_advance_time, dim=self.num_worlds, inputs=[self.control_dt],
+                  outputs=[b.ep_time])  # fmt: skip
+        self._measure()
+        kobs.gait_clock(b.ep_time, b.phase, b.swing)
+        kst.estimate_torque(b.target_applied, b.meas["q"], b.meas["qd"], b.kp_abs, b.kd_abs,
+                            b.feedforward, self.robot.actuator.effort_limit, b.tau)  # fmt: skip
+        m = b.meas
+        krew.compute_rewards(
+            self.reward_params, m["base_lin_vel_h"], m["base_ang_vel_h"], m["base_up"],
+            b.command, b.phase, m["foot_z"], m["foot_vel"], self.adhesion.contact, m["q"],
+            self._nominal_q, m["qd"], m["qdd"], b.tau, b.act, b.act_prev, b.act_prev2,
+            b.magnet, b.sched_kappa, b.sched_smooth_on, b.terms, b.factor, b.reward,
+        )  # fmt: skip
+        kterm.check_termination(
+            m["base_pos"], m["base_lin_vel_w"], self.model.gravity, m["base_up"],
+            m["base_min_z"], m["finite"], self.adhesion.attached, b.command,
+            b.all_attached_time, self.control_dt, b.ep_time, self._horizon,
+            b.fell, b.stuck, b.time_out, b.done, b.cause, self.termination_params,
+        )  # fmt: skip
+        wp.copy(b.reset_mask, b.done)
+        self._reset_worlds()
+        self._observe(first=False)
+
+    def _measure(self) -> None:
+        b, _rl = self.buf, self.rl
+        kst.measure(
+            self.state_0.body_q, self.state_0.body_qd, self.model.body_com, self._base_body,
+            self._foot_body, self._face_center, self._base_half, self.state_0.joint_q,
+            self.state_0.joint_qd, self._q_idx, self._qd_idx, b.qd_prev, self.model.gravity,
+            self.control_dt, b.meas,
+        )  # fmt: skip
+        wp.copy(b.qd_prev, b.meas["qd"])
+
+    def _observe(self, first: bool) -> None:
+        """Observation of the current state; worlds in ``first_step`` start their filter."""
+        b = self.buf
+        # Reset worlds moved: measure again so the observation, the privileged state and
+        # the estimator targets all describe the state the next action sees.
+        self._measure()
+        kobs.reset_history(b.reset_mask, b.q_hist, b.meas["q"])
+        kobs.reset_history(b.reset_mask, b.qd_hist, b.meas["qd"])
+        self._privileged()
+        krng.uniform_fill(b.rng, b.u_noise)
+        m = b.meas
+        kobs.assemble_observations(
+            self._obs_consts, m["q"], m["qd"], b.target_hist, b.q_hist, b.qd_hist,
+            m["gravity_b"], m["ang_vel_b"], m["foot_pos_b"], b.ep_time, b.command, b.u_noise,
+            b.noise_scale, b.ori_bias, b.obs_filter, b.first_step, b.obs,
+        )  # fmt: skip
+        kobs.push_history(b.q_hist, m["q"])
+        kobs.push_history(b.qd_hist, m["qd"])
+        b.first_step.zero_()
+
+    def _privileged(self) -> None:
+        b, m = self.buf, self.buf.meas
+        wp.launch(
+            _assemble_privileged,
+            dim=self.num_worlds,
+            inputs=[m["base_lin_vel_h"], m["base_ang_vel_h"], m["foot_z"], self.adhesion.contact,
+                    self.adhesion.attached, self.adhesion.force_n, self.adhesion_cfg.f0,
+                    b.friction, b.kp, b.kd, b.ankle_kp, b.ankle_kd, m["gravity_b"]],
+            outputs=[b.privileged, b.estimator_target],
+        )  # fmt: skip
+
+
+# ---------------------------------------------------------------------- env glue kernels
+
+
+@wp.kernel
+def _advance_time(control_dt: float, ep_time: wp.array[wp.float32]):
+    w = wp.tid()
+    ep_time[w] = ep_time[w] + control_dt
+
+
+@wp.kernel
+def _reset_episode_kernel(
+    mask: wp.array[wp.int32],
+    ep_time: wp.array[wp.float32],
+    all_attached_time: wp.array[wp.float32],
+    act: wp.array2d[wp.float32],
+    act_prev: wp.array2d[wp.float32],
+    act_prev2: wp.array2d[wp.float32],
+    target: wp.array2d[wp.float32],
+    target_prev: wp.array2d[wp.float32],
+    target_hist: wp.array3d[wp.float32],
+    nominal_q: wp.array[wp.float32],
+):
+    w = wp.tid()
+    if mask[w] == 0:
+        return
+    ep_time[w] = 0.0
+    all_attached_time[w] = 0.0
+    for k in range(12):
+        act[w, k] = 0.0
+        act_prev[w, k] = 0.0
+        act_prev2[w, k] = 0.0
+        target[w, k] = nominal_q[k]
+        target_prev[w, k] = nominal_q[k]
+        target_hist[w, 0, k] = nominal_q[k]
+        target_hist[w, 1, k] = nominal_q[k]
+
+
+def _reset_episode(b: StepBuffers, nominal_q: wp.array) -> None:
+    wp.launch(
+        _reset_episode_kernel,
+        dim=b.reset_mask.shape[0],
+        inputs=[b.reset_mask],
+        outputs=[b.ep_time, b.all_attached_time, b.act, b.act_prev, b.act_prev2, b.target,
+                 b.target_prev, b.target_hist, nominal_q],
+    )  # fmt: skip
+
+
+@wp.kernel
+def _write_model_params(
+    mask: wp.array[wp.int32],
+    kp: wp.array[wp.float32],
+    kd: wp.array[wp.float32],
+    kp_scale: float,
+    kd_scale: float,
+    ankle_kp: wp.array[wp.float32],
+    ankle_kd: wp.array[wp.float32],
+    friction: wp.array[wp.float32],
+    qd_idx: wp.array2d[wp.int32],
+    ankle_dof: wp.array2d[wp.int32],
+    foot_shape: wp.array2d[wp.int32],
+    kp_abs: wp.array[wp.float32],
+    kd_abs: wp.array[wp.float32],
+    joint_target_ke: wp.array[wp.float32],
+    joint_target_kd: wp.array[wp.float32],
+    joint_stiffness: wp.array[wp.float32],
+    joint_damping: wp.array[wp.float32],
+    shape_mu: wp.array[wp.float32],
+):
+    w = wp.tid()
+    if mask[w] == 0:
+        return
+    kp_abs[w] = kp[w] * kp_scale
+    kd_abs[w] = kd[w] * kd_scale
+    for k in range(12):
+        joint_target_ke[qd_idx[w, k]] = kp_abs[w]
+        joint_target_kd[qd_idx[w, k]] = kd_abs[w]
+    for k in range(ankle_dof.shape[1]):
+        joint_stiffness[ankle_dof[w, k]] = ankle_kp[w]
+        joint_damping[ankle_dof[w, k]] = ankle_kd[w]
+    for j in range(foot_shape.shape[1]):
+        shape_mu[foot_shape[w, j]] = friction[w]
+
+
+@wp.kernel
+def _assemble_privileged(
+    lin_vel_h: wp.array[wp.vec3],
+    ang_vel_h: wp.array[wp.vec3],
+    foot_z: wp.array2d[wp.float32],
+    contact: wp.array2d[wp.int32],
+    attached: wp.array2d[wp.int32],
+    force_n: wp.array2d[wp.float32],
+    f0: float,
+    friction: wp.array[wp.float32],
+    kp: wp.array[wp.float32],
+    kd: wp.array[wp.float32],
+    ankle_kp: wp.array[wp.float32],
+    ankle_kd: wp.array[wp.float32],
+    gravity_b: wp.array[wp.vec3],
+    priv: wp.array2d[wp.float32],
+    est: wp.array2d[wp.float32],
+):
+    w = wp.tid()
+    v = lin_vel_h[w]
+    om = ang_vel_h[w]
+    g = gravity_b[w]
+    for i in range(3):
+        priv[w, i] = v[i]
+        priv[w, 3 + i] = om[i]
+        priv[w, 27 + i] = g[i]
+        est[w, i] = v[i]
+    for j in range(4):
+        priv[w, 6 + j] = foot_z[w, j]
+        priv[w, 10 + j] = float(contact[w, j])
+        priv[w, 14 + j] = float(attached[w, j])
+        priv[w, 18 + j] = force_n[w, j] / f0
+        est[w, 3 + j] = foot_z[w, j]
+        est[w, 7 + j] = float(contact[w, j])
+    priv[w, 22] = friction[w]
+    priv[w, 23] = kp[w]
+    priv[w, 24] = kd[w]
+    priv[w, 25] = ankle_kp[w] / 0.05
+    priv[w, 26] = ankle_kd[w] / 0.001

@@ -1,0 +1,231 @@
+"""PPO (clipped surrogate, clipped value loss, adaptive-KL learning rate) plus the
+concurrent estimator's supervised update, on the same mini-batches.
+
+The actor-critic (with its log-std) and the estimator have separate Adam optimizers: the
+adaptive KL schedule changes only the actor-critic's learning rate, and the estimator's
+gradient never mixes with PPO's (its inputs in the actor are stored constants).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import torch
+import torch.nn.functional as F
+
+from magwarp.rl.networks import ConcurrentPolicy
+from magwarp.rl.storage import MiniBatch, RolloutStorage
+
+
+@dataclass
+class PPOConfig:
+    """PPO, estimator and network hyper-parameters (docs/learning.md lists them all)."""
+
+    # rollout
+    num_steps_per_env: int = 24
+    gamma: float = 0.99
+    lam: float = 0.95
+    # PPO
+    clip_param: float = 0.2
+    value_clip: float = 0.2  # <= 0 disables value clipping
+    value_loss_coef: float = 1.0
+    entropy_coef: float = 0.005
+    num_learning_epochs: int = 5
+    num_mini_batches: int = 4
+    max_grad_norm: float = 1.0
+    learning_rate: float = 1e-3
+    schedule: str = "adaptive"  # "adaptive" (KL-driven) or "fixed"
+    desired_kl: float = 0.01
+    lr_factor: float = 1.5
+    lr_min: float = 1e-5
+    lr_max: float = 1e-2
+    advantage_normalization: str = "rollout"  # "rollout", "minibatch" or "none"
+    # estimator (own Adam optimizer, same mini-batches)
+    estimator_learning_rate: float = 1e-3
+    estimator_max_grad_norm: float = 1.0
+    estimator_lin_vel_weight: float = 1.0
+    estimator_height_weight: float = 100.0  # heights in m: x100 = MSE in (10 cm)^2
+    estimator_contact_weight: float = 1.0
+    estimator_skip_reset_samples: bool = True
+    # networks
+    actor_hidden: tuple[int, ...] = (256, 128, 64)
+    critic_hidden: tuple[int, ...] = (256, 128, 64)
+    estimator_hidden: tuple[int, ...] = (256, 128)
+    init_std: float = 1.0
+    magnet_init_std: float = 1.0
+    magnet_mean_init: float = 0.5
+    # observation normalization
+    normalize_observations: bool = True
+    normalizer_clip: float = 5.0
+    normalizer_update_until: int | None = None  # iteration from which statistics freeze
+
+    def __post_init__(self) -> None:
+        for name in ("actor_hidden", "critic_hidden", "estimator_hidden"):
+            setattr(self, name, tuple(int(h) for h in getattr(self, name)))
+        if self.schedule not in ("adaptive", "fixed"):
+            raise ValueError(f"schedule must be 'adaptive' or 'fixed', got {self.schedule!r}")
+        if self.advantage_normalization not in ("rollout", "minibatch", "none"):
+            raise ValueError(
+                "advantage_normalization must be 'rollout', 'minibatch' or 'none', "
+                f"got {self.advantage_normalization!r}"
+            )
+        if self.num_steps_per_env < 1 or self.num_learning_epochs < 1:
+            raise ValueError("num_steps_per_env and num_learning_epochs must be >= 1")
+
+    def to_dict(self) -> dict:
+        d = dataclasses.asdict(self)
+        for name in ("actor_hidden", "critic_hidden", "estimator_hidden"):
+            d[name] = list(d[name])
+        return d
+
+    @classmethod
+    def from_dict(cls, d: dict) -> PPOConfig:
+        names = {f.name for f in dataclasses.fields(cls)}
+        unknown = set(d) - names
+        if unknown:
+            raise ValueError(f"unknown PPOConfig fields: {sorted(unknown)}")
+        return cls(**d)
+
+
+def gaussian_kl(
+    mu_old: torch.Tensor, sigma_old: torch.Tensor, mu: torch.Tensor, sigma: torch.Tensor
+) -> torch.Tensor:
+    """(N,) KL(old || new) of diagonal Gaussians, summed over action dimensions."""
+    return (
+        torch.log(sigma / sigma_old)
+        + (sigma_old.square() + (mu_old - mu).square()) / (2.0 * sigma.square())
+        - 0.5
+    ).sum(-1)
+
+
+def estimator_losses(
+    raw: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """(lin vel MSE, foot height MSE, contact BCE) over the samples with mask 1.
+
+    ``raw`` (B, 11) are the estimator's raw outputs (contact as logits), ``target``
+    (B, 11) = [lin vel 3, foot heights 4, contact 0/1 4].
+    """
+    w = mask.unsqueeze(-1)
+    n = mask.sum().clamp_min(1.0)
+    v = ((raw[:, :3] - target[:, :3]).square() * w).sum() / (3.0 * n)
+    h = ((raw[:, 3:7] - target[:, 3:7]).square() * w).sum() / (4.0 * n)
+    bce = F.binary_cross_entropy_with_logits(raw[:, 7:11], target[:, 7:11], reduction="none")
+    c = (bce * w).sum() / (4.0 * n)
+    return v, h, c
+
+
+class PPO:
+    """The learner: owns the optimizers and the current learning rate.
+
+    Args:
+        policy: the ConcurrentPolicy to train (already on its device).
+        cfg: hyper-parameters.
+        generator: CPU torch.Generator for the mini-batch permutations.
+    """
+
+    def __init__(self, policy: ConcurrentPolicy, cfg: PPOConfig, generator: torch.Generator):
+        self.policy = policy
+        self.cfg = cfg
+        self.generator = generator
+        self.learning_rate = float(cfg.learning_rate)
+        self.optimizer = torch.optim.Adam(policy.actor_critic.parameters(), lr=self.learning_rate)
+        self.estimator_optimizer = torch.optim.Adam(
+            policy.estimator.parameters(), lr=cfg.estimator_learning_rate
+        )
+
+    def set_learning_rate(self, lr: float) -> None:
+        self.learning_rate = float(lr)
+        for group in self.optimizer.param_groups:
+            group["lr"] = self.learning_rate
+
+    def _adapt_learning_rate(self, kl_mean: float) -> None:
+        c = self.cfg
+        lr = self.learning_rate
+        if kl_mean > 2.0 * c.desired_kl:
+            lr = max(c.lr_min, lr / c.lr_factor)
+        elif 0.0 < kl_mean < 0.5 * c.desired_kl:
+            lr = min(c.lr_max, lr * c.lr_factor)
+        self.set_learning_rate(lr)
+
+    def _ppo_step(self, mb: MiniBatch) -> dict[str, torch.Tensor]:
+        c, ac = self.cfg, self.policy.actor_critic
+        mean, std = ac.distribution(mb.actor_obs)
+        with torch.no_grad():
+            kl = gaussian_kl(mb.mu, mb.sigma, mean, std).mean()
+        if c.schedule == "adaptive":
+            # One host read per mini-batch (not in the env step loop).
+            self._adapt_learning_rate(float(kl))
+        log_prob = ac.log_prob(mb.actions, mean, std)
+        entropy = ac.entropy(std).mean()
+        ratio = torch.exp(log_prob - mb.log_probs)
+        surr = -torch.min(
+            ratio * mb.advantages,
+            torch.clamp(ratio, 1.0 - c.clip_param, 1.0 + c.clip_param) * mb.advantages,
+        ).mean()
+        value = ac.value(mb.actor_obs, mb.privileged)
+        if c.value_clip > 0:
+            v_clipped = mb.values + (value - mb.values).clamp(-c.value_clip, c.value_clip)
+            value_loss = torch.max(
+                (value - mb.returns).square(), (v_clipped - mb.returns).square()
+            ).mean()
+        else:
+            value_loss = (value - mb.returns).square().mean()
+        loss = surr + c.value_loss_coef * value_loss - c.entropy_coef * entropy
+        self.optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(ac.parameters(), c.max_grad_norm)
+        self.optimizer.step()
+        clip_frac = ((ratio - 1.0).abs() > c.clip_param).float().mean()
+        return {
+            "surrogate": surr.detach(), "value": value_loss.detach(),
+            "entropy": entropy.detach(), "kl": kl, "clip_fraction": clip_frac.detach(),
+        }  # fmt: skip
+
+    def _estimator_step(self, mb: MiniBatch) -> dict[str, torch.Tensor]:
+        c, pol = self.cfg, self.policy
+        raw = pol.estimator(pol.estimator_input(mb.actor_obs))
+        v, h, b = estimator_losses(raw, mb.estimator_target, mb.estimator_mask)
+        loss = (
+            c.estimator_lin_vel_weight * v
+            + c.estimator_height_weight * h
+            + c.estimator_contact_weight * b
+        )
+        self.estimator_optimizer.zero_grad(set_to_none=True)
+        loss.backward()
+        torch.nn.utils.clip_grad_norm_(pol.estimator.parameters(), c.estimator_max_grad_norm)
+        self.estimator_optimizer.step()
+        return {
+            "estimator": loss.detach(), "estimator_lin_vel": v.detach(),
+            "estimator_height": h.detach(), "estimator_contact": b.detach(),
+        }  # fmt: skip
+
+    def update(self, storage: RolloutStorage) -> dict[str, float]:
+        """Run the PPO epochs on a filled storage (returns computed); mean losses.
+
+        Keys: surrogate, value, entropy, kl, clip_fraction, lr (after the update),
+        action_std, estimator (weighted total), estimator_lin_vel (MSE, (m/s)^2),
+        estimator_height (MSE, m^2), estimator_contact (BCE).
+        """
+        c = self.cfg
+        sums: dict[str, torch.Tensor] = {}
+        n = 0
+        batches = storage.mini_batches(
+            c.num_mini_batches, c.num_learning_epochs, self.generator,
+            normalize_advantages=c.advantage_normalization == "minibatch",
+        )  # fmt: skip
+        for mb in batches:
+            parts = self._ppo_step(mb)
+            parts.update(self._estimator_step(mb))
+            for k, v in parts.items():
+                sums[k] = sums[k] + v if k in sums else v.clone()
+            n += 1
+        out = {k: float(v) / n for k, v in sums.items()}
+        out["lr"] = self.learning_rate
+        out["action_std"] = float(torch.exp(self.policy.actor_critic.log_std.detach()).mean())
+        for k, v in out.items():
+            if not math.isfinite(v):
+                raise FloatingPointError(f"PPO update produced a non-finite {k}: {v}")
+        return out

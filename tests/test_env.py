@@ -1,0 +1,172 @@
+"""Physics outcomes of the Newton climbing env on CPU (DESIGN.md section 3, issue 2)."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import numpy as np
+import pytest
+import torch
+import warp as wp
+from magwarp.kernels.reference.observations import observation_layout
+
+from magwarp.config import CommandSettings, EnvConfig, RandomizationSettings, SimConfig
+from magwarp.env import ClimbEnv
+
+HOLD_S = 3.0
+
+
+def make_env(worlds: int = 4, **kw) -> ClimbEnv:
+    cfg = EnvConfig(
+        num_worlds=worlds,
+        commands=CommandSettings(standing_fraction=1.0),
+        randomization=RandomizationSettings(enabled=False),
+        **kw,
+    )
+    return ClimbEnv(cfg)
+
+
+def hold_actions(env: ClimbEnv, magnets: float) -> torch.Tensor:
+    a = torch.zeros(env.num_worlds, 16)
+    a[:, 12:] = magnets
+    return a
+
+
+def base_pos(env: ClimbEnv) -> np.ndarray:
+    return env.buf.meas["base_pos"].numpy().copy()
+
+
+def run(env: ClimbEnv, actions: torch.Tensor, seconds: float, on_step=None) -> np.ndarray:
+    done_any = np.zeros(env.num_worlds, bool)
+    for _ in range(round(seconds / env.control_dt)):
+        env.step(actions)
+        done_any |= env.done.numpy() != 0
+        if on_step is not None:
+            on_step(env)
+    return done_any
+
+
+def test_floor_stand_16_worlds():
+    env = make_env(16, theta_deg=0.0, p_attach=1.0)
+    nominal = env.rl.nominal_height
+    heights = []
+    done = run(env, hold_actions(env, 0.0), HOLD_S, lambda e: heights.append(base_pos(e)[:, 2]))
+    heights = np.array(heights)
+    assert not done.any()
+    assert np.isfinite(heights).all()
+    assert np.abs(heights - nominal).max() < 0.01
+
+
+def test_wall_hold_with_magnets_on_stays():
+    """Held by its magnets on the wall, the robot sags into its joint PD once (static
+    compliance, < 2 cm) and then stays within 1 cm for 3 s."""
+    env = make_env(4, theta_deg=90.0, p_attach=1.0)
+    placed = base_pos(env)
+    actions = hold_actions(env, 1.0)
+    done = run(env, actions, 0.5)
+    settled = base_pos(env)
+    assert np.linalg.norm(settled - placed, axis=-1).max() < 0.02
+    moved = []
+    done |= run(env, actions, HOLD_S,
+                lambda e: moved.append(np.linalg.norm(base_pos(e) - settled, axis=-1)))  # fmt: skip
+    assert not done.any()
+    assert np.max(moved) < 0.01
+    assert env.adhesion.attached.numpy().all()
+    assert env.adhesion.force_n.numpy().min() > 690.0
+
+
+def test_wall_with_magnets_off_falls_within_1s():
+    env = make_env(4, theta_deg=90.0, p_attach=1.0)
+    p0 = base_pos(env)
+    done = run(env, hold_actions(env, 0.0), 1.0)
+    fell = done | (np.linalg.norm(base_pos(env) - p0, axis=-1) > 0.1)
+    assert fell.all()
+    assert (env.adhesion.force_n.numpy() == 0).all()
+
+
+@pytest.mark.parametrize("p", [0.0, 1.0])
+def test_prob_attach_extremes(p):
+    env = make_env(8, theta_deg=0.0, p_attach=p)
+    attached = np.zeros((8, 4), bool)
+
+    def watch(e):
+        attached[:] |= e.adhesion.attached.numpy() != 0
+
+    run(env, hold_actions(env, 1.0), 0.2, watch)
+    assert (env.adhesion.armed.numpy() == 0).all()  # every foot on the surface drew at reset
+    if p == 0.0:
+        assert not attached.any()
+        assert env.adhesion.failed_count.numpy().min() >= 1
+    else:
+        assert attached.all()
+        assert env.adhesion.failed_count.numpy().max() == 0
+
+
+def test_patch_under_every_foot_gives_no_force_and_the_robot_falls():
+    adhesion = dataclasses.replace(EnvConfig().adhesion, patches="-1:-1:1:1")
+    env = make_env(2, theta_deg=90.0, p_attach=1.0, adhesion=adhesion)
+    p0 = base_pos(env)
+    done = run(env, hold_actions(env, 1.0), 1.0)
+    assert (env.adhesion.force_n.numpy() == 0).all()
+    assert (done | (np.linalg.norm(base_pos(env) - p0, axis=-1) > 0.1)).all()
+
+
+def test_magnet_switched_off_does_not_launch_the_foot():
+    """Release all magnets of a robot held on the floor: no foot jumps off the surface."""
+    env = make_env(2, theta_deg=0.0, p_attach=1.0)
+    run(env, hold_actions(env, 1.0), 0.5)
+    peak = []
+    run(env, hold_actions(env, 0.0), 0.3,
+        lambda e: peak.append(e.buf.meas["foot_z"].numpy().max()))  # fmt: skip
+    assert max(peak) < 2e-3  # face-centre height above the surface [m]
+
+
+def test_penetration_under_full_magnetic_load_is_small():
+    env = make_env(2, theta_deg=0.0, p_attach=1.0)
+    run(env, hold_actions(env, 1.0), 0.5)
+    assert env.adhesion.force_n.numpy().min() > 690.0
+    assert env.adhesion.min_gap.numpy().min() > -1.0e-3  # less than 1 mm
+
+
+def test_tensors_share_memory_with_warp_arrays():
+    env = make_env(2, theta_deg=0.0)
+    b = env.buf
+    pairs = [(env.obs, b.obs), (env.reward, b.reward), (env.done, b.done),
+             (env.privileged, b.privileged), (env.estimator_target, b.estimator_target),
+             (env.terms, b.terms), (env.actions, b.actions)]  # fmt: skip
+    for tensor, array in pairs:
+        assert tensor.data_ptr() == array.ptr
+    env.step(hold_actions(env, 1.0))
+    np.testing.assert_array_equal(env.obs.numpy(), b.obs.numpy())
+    b.reward.fill_(3.5)
+    assert torch.all(env.reward == 3.5)
+
+
+def test_observation_layout_and_finite_outputs():
+    env = make_env(3, theta_deg=45.0)
+    layout = observation_layout(3)
+    assert env.obs.shape == (3, layout.proprio_size)
+    for _ in range(5):
+        obs, rew, _done, extras = env.step(hold_actions(env, 1.0))
+    assert torch.isfinite(obs).all() and torch.isfinite(rew).all()
+    assert extras["terms"].shape == (3, 16)
+    assert torch.isfinite(env.privileged).all() and torch.isfinite(env.estimator_target).all()
+
+
+def test_time_out_is_flagged_separately_and_resets():
+    cfg = dataclasses.replace(SimConfig(), episode_length_s=0.2)
+    env = make_env(2, theta_deg=0.0, sim=cfg)
+    seen = []
+    run(env, hold_actions(env, 1.0), 0.3,
+        lambda e: seen.append((e.done.clone(), e.time_out.clone())))  # fmt: skip
+    steps = round(0.2 / env.control_dt)
+    d, t = seen[steps - 1]
+    assert torch.all(d == 1) and torch.all(t == 1)
+    assert env.buf.ep_time.numpy().max() < 0.2
+
+
+def test_gravity_follows_theta():
+    env = make_env(2, theta_deg=90.0)
+    g = env.model.gravity.numpy()[:2]
+    np.testing.assert_allclose(g, [[-9.81, 0, 0]] * 2, atol=1e-5)
+    wp.synchronize()

@@ -1,0 +1,169 @@
+"""Learner checkpoints: weights_only round trip, exact resume, clear errors."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from magwarp.errors import MagwarpError
+from magwarp.rl import (
+    CheckpointError,
+    OnPolicyRunner,
+    PPOConfig,
+    ToyVecEnv,
+    check_layout_hash,
+    load_checkpoint,
+    restore,
+    save_checkpoint,
+)
+from magwarp.rl.checkpoint import config_from_checkpoint
+
+SMALL = dict(actor_hidden=(32, 32), critic_hidden=(32, 32), estimator_hidden=(32,))
+CFG = PPOConfig(num_steps_per_env=6, num_mini_batches=2, num_learning_epochs=2, **SMALL)
+EXTRA = {
+    "curriculum": {"iteration": 3, "phase": "flat", "theta": 0.0},
+    "warp_rng": torch.arange(16, dtype=torch.int64),
+    "obs_layout_hash": "abc123",
+    "config_json": json.dumps({"num_worlds": 16, "seed": 7}),
+    "ranges": [[0.0, 1.0], [-0.5, 0.5]],
+}
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)
+
+
+def _runner(seed: int = 0, obs_dim: int = 6) -> OnPolicyRunner:
+    return OnPolicyRunner(ToyVecEnv(num_worlds=16, obs_dim=obs_dim, seed=5), CFG, seed=seed)
+
+
+def _assert_same(a, b, where="root"):
+    if isinstance(a, torch.Tensor):
+        assert isinstance(b, torch.Tensor) and a.dtype == b.dtype, where
+        assert torch.equal(a.cpu(), b.cpu()), where
+    elif isinstance(a, dict):
+        assert set(a) == set(b), where
+        for k in a:
+            _assert_same(a[k], b[k], f"{where}.{k}")
+    elif isinstance(a, list | tuple):
+        assert len(a) == len(b), where
+        for i, (x, y) in enumerate(zip(a, b, strict=True)):
+            _assert_same(x, y, f"{where}[{i}]")
+    else:
+        assert a == b, where
+
+
+def _losses(hist):
+    return [{k: v for k, v in h.items() if not k.endswith("_s")} for h in hist]
+
+
+def test_round_trip_restores_every_tensor(tmp_path):
+    from magwarp.rl.checkpoint import checkpoint_dict
+
+    src = _runner(seed=1)
+    src.learn(0, 3)
+    path = save_checkpoint(tmp_path / "ckpt.pt", src, EXTRA)
+    # plain data only: a bare weights_only load works
+    raw = torch.load(path, weights_only=True)
+    assert raw["iteration"] == 3 and raw["extra"]["obs_layout_hash"] == "abc123"
+    assert json.loads(raw["extra"]["config_json"])["seed"] == 7
+    saved = checkpoint_dict(src, EXTRA)
+    _assert_same(saved, raw)
+    assert raw["optimizer"]["state"], "optimizer state (Adam moments) is stored"
+
+    dst = _runner(seed=2)  # different init
+    w_src, w_dst = src.policy.actor_critic.actor[0].weight, dst.policy.actor_critic.actor[0].weight
+    assert not torch.equal(w_src, w_dst)
+    torch.manual_seed(999)  # disturb the global RNG: restore puts it back
+    extra = restore(dst, load_checkpoint(path))
+    _assert_same(extra, EXTRA)
+    _assert_same(checkpoint_dict(dst, EXTRA), saved)
+    assert dst.iteration == 3 and dst.alg.learning_rate == src.alg.learning_rate
+    assert torch.equal(torch.get_rng_state(), saved["rng"]["torch_cpu"])
+    assert config_from_checkpoint(raw) == CFG
+
+
+def test_two_resumed_runs_are_identical(tmp_path):
+    src = _runner(seed=1)
+    src.learn(0, 2)
+    path = save_checkpoint(tmp_path / "ckpt.pt", src, {})
+    runs = []
+    for seed in (3, 4):  # constructor seeds are overridden by the checkpoint
+        r = _runner(seed=seed)
+        restore(r, load_checkpoint(path))
+        runs.append(_losses(r.learn(r.iteration, r.iteration + 3)))
+    assert runs[0] == runs[1]
+    assert [h["iteration"] for h in runs[0]] == [2, 3, 4]
+    # and a differently seeded fresh run does differ (the comparison can fail)
+    other = _losses(_runner(seed=3).learn(2, 5))
+    assert other != runs[0]
+
+
+def test_save_is_atomic_and_overwrites(tmp_path):
+    r = _runner()
+    p = tmp_path / "sub" / "model.pt"
+    save_checkpoint(p, r, {"a": 1})
+    r.learn(0, 1)
+    save_checkpoint(p, r, {"a": 2})
+    assert load_checkpoint(p)["extra"] == {"a": 2}
+    assert sorted(x.name for x in p.parent.iterdir()) == ["model.pt"]
+    with pytest.raises(CheckpointError, match=r"extra\.bad: ndarray"):
+        save_checkpoint(p, r, {"bad": np.zeros(3)})
+    assert sorted(x.name for x in p.parent.iterdir()) == ["model.pt"]
+    assert load_checkpoint(p)["extra"] == {"a": 2}
+
+
+@pytest.mark.parametrize("kind", ["garbage", "truncated", "empty"])
+def test_corrupt_file_gives_one_line_error(tmp_path, kind):
+    p = tmp_path / "bad.pt"
+    if kind == "garbage":
+        p.write_bytes(b"\x00not a checkpoint" * 10)
+    elif kind == "empty":
+        p.write_bytes(b"")
+    else:
+        save_checkpoint(p, _runner(), {})
+        data = p.read_bytes()
+        p.write_bytes(data[: len(data) // 2])
+    with pytest.raises(CheckpointError) as e:
+        load_checkpoint(p)
+    assert isinstance(e.value, MagwarpError)
+    msg = str(e.value)
+    assert "\n" not in msg and "corrupt" in msg and str(p) in msg
+
+
+def test_missing_foreign_and_incompatible(tmp_path):
+    with pytest.raises(CheckpointError, match="not found"):
+        load_checkpoint(tmp_path / "nope.pt")
+    foreign = tmp_path / "foreign.pt"
+    torch.save({"model": torch.zeros(2)}, foreign)
+    with pytest.raises(CheckpointError, match="not a magwarp learner checkpoint"):
+        load_checkpoint(foreign)
+    p = save_checkpoint(tmp_path / "ok.pt", _runner(), {})
+    with pytest.raises(CheckpointError, match="obs is 6 there, 7 here"):
+        restore(_runner(obs_dim=7), load_checkpoint(p))
+    ckpt = load_checkpoint(p)
+    ckpt["version"] = 99
+    torch.save(ckpt, tmp_path / "v99.pt")
+    with pytest.raises(CheckpointError, match="version 99"):
+        load_checkpoint(tmp_path / "v99.pt")
+    wide = OnPolicyRunner(
+        ToyVecEnv(num_worlds=16, seed=5), PPOConfig(**{**SMALL, "actor_hidden": (16,)})
+    )
+    with pytest.raises(CheckpointError, match="actor_hidden"):
+        restore(wide, load_checkpoint(p))
+
+
+def test_layout_hash_check(tmp_path):
+    ckpt = load_checkpoint(save_checkpoint(tmp_path / "c.pt", _runner(), EXTRA))
+    check_layout_hash(ckpt, "abc123")
+    with pytest.raises(CheckpointError, match="layout mismatch"):
+        check_layout_hash(ckpt, "def456")
+    with pytest.raises(CheckpointError, match="no obs_layout_hash"):
+        check_layout_hash({"extra": {}}, "abc123")
