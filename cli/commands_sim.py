@@ -113,6 +113,8 @@ def rollout(
     end = env.buf.meas["base_pos"].numpy()
     moved = ((end - start) ** 2).sum(-1) ** 0.5
     rate = (steps - 1) * env.num_worlds / max(elapsed, 1e-9)
+    force = env.adhesion.force_n.numpy()
+    gap = env.adhesion.min_gap.numpy()
     typer.echo(
         f"controller={controller} theta={theta:g} deg p_attach={p_attach:g} worlds={worlds} "
         f"sim={steps * env.control_dt:.2f} s device={env.device}"
@@ -120,6 +122,11 @@ def rollout(
     typer.echo(
         f"episodes ended early: {int(ended.sum())}/{env.num_worlds}; base displacement "
         f"mean {moved.mean() * 100:.2f} cm, max {moved.max() * 100:.2f} cm (worlds still running)"
+    )
+    typer.echo(
+        f"adhesion at the end: {int(env.adhesion.attached.numpy().sum())}/{force.size} feet "
+        f"attached, force per foot mean {force.mean():.1f} N, lowest face point "
+        f"{gap.min() * 1e3:+.3f} mm (negative = penetration)"
     )
     typer.echo(
         f"throughput: {rate:,.0f} env steps/s = {rate * env.decimation:,.0f} physics "

@@ -453,6 +453,9 @@ def adhesion_step(
 @wp.kernel
 def _adhesion_reset_kernel(
     mask: wp.array(dtype=wp.int32),
+    placed: int,
+    uniforms: wp.array2d(dtype=float),
+    prob_attach: wp.array(dtype=float),
     epm_on: wp.array2d(dtype=wp.int32),
     epm_cmd: wp.array2d(dtype=wp.int32),
     switch_timer: wp.array2d(dtype=float),
@@ -475,19 +478,47 @@ def _adhesion_reset_kernel(
     failed_event[w, i] = 0
     failed_count[w, i] = 0
     touchdown_event[w, i] = 0
+    if placed != 0:
+        # the robot is placed on the surface with its magnets on: each foot draws now
+        ok = 0
+        if uniforms[w, i] < prob_attach[w]:
+            ok = 1
+        draw_ok[w, i] = ok
+        armed[w, i] = 0
+        epm_on[w, i] = ok
+        epm_cmd[w, i] = ok
+        touchdown_event[w, i] = 1
+        failed_event[w, i] = 1 - ok
+        failed_count[w, i] = 1 - ok
 
 
-def adhesion_reset(state: AdhesionState, mask: wp.array) -> None:
+def adhesion_reset(
+    state: AdhesionState,
+    mask: wp.array,
+    uniforms: wp.array | None = None,
+    prob_attach: wp.array | None = None,
+) -> None:
     """Reset the feet of worlds with ``mask[w]`` != 0 (int32 (W,)), in place.
 
-    EPM state and command off, timers 0, draw_ok 0, armed 1 (so every foot on the surface
-    draws at the next step, as at a touchdown), failed_count 0, events 0. The reported
-    outputs (attached, contact, force_n, ...) are refreshed by the next ``adhesion_step``.
+    Without ``uniforms``: EPM state and command off, timers 0, draw_ok 0, armed 1 (so
+    every foot on the surface draws at the next step, as at a touchdown), failed_count 0,
+    events 0. With ``uniforms`` (W, 4) and ``prob_attach`` (W,): the robot is *placed* on
+    the surface with its magnets on, so each foot draws at once (``u < Prob_attach``); a
+    foot whose draw succeeds starts attached with its EPM on (no 5 ms switching gap in
+    which a robot on a wall or ceiling would drop), a failed draw counts as a failure.
+    The reported outputs (attached, contact, force_n, ...) are refreshed by the next
+    ``adhesion_step``.
     """
+    placed = int(uniforms is not None)
+    if placed and prob_attach is None:
+        raise ValueError("adhesion_reset: uniforms need prob_attach")
+    if not placed:
+        uniforms = wp.zeros((1, 4), dtype=float, device=mask.device)
+        prob_attach = wp.zeros(1, dtype=float, device=mask.device)
     wp.launch(
         _adhesion_reset_kernel,
         dim=(state.num_worlds, 4),
-        inputs=[mask],
+        inputs=[mask, placed, uniforms, prob_attach],
         outputs=[
             state.epm_on,
             state.epm_cmd,

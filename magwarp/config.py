@@ -46,7 +46,7 @@ class SimConfig:
     cone: str | None = None
     """Friction cone, pyramidal or elliptic (None: assets/robot.toml [sim])."""
     graph: bool = True
-    """Capture the decimated step as a CUDA graph (CUDA only)."""
+    """Capture the decimated step as one Warp graph (CUDA graph; a Warp CPU graph on CPU)."""
 
 
 @dataclass(frozen=True)

@@ -395,7 +395,8 @@ class ClimbEnv:
         )  # fmt: skip
         newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0,
                        mask=b.fk_mask)  # fmt: skip
-        kadh.adhesion_reset(self.adhesion, b.reset_mask)
+        krng.uniform_fill(b.rng, b.u_adhesion)
+        kadh.adhesion_reset(self.adhesion, b.reset_mask, b.u_adhesion, b.prob_attach)
         kcmd.sample_commands(b.u_reset[:, DOMAIN_UNIFORMS:], b.reset_mask, self.command_ranges,
                              b.command)  # fmt: skip
         kdr.sample_domain(
@@ -454,7 +455,7 @@ class ClimbEnv:
                 self.feedforward.copy_(feedforward)
         with wp.ScopedDevice(self.device):
             key = (use_geometric, use_ff)
-            if self.cfg.sim.graph and wp.get_device(self.device).is_cuda:
+            if self.cfg.sim.graph:
                 graph = self._graphs.get(key)
                 if graph is None:
                     with wp.ScopedCapture() as capture:

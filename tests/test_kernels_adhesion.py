@@ -557,3 +557,28 @@ def test_approach_limit_caps_pull_of_a_hovering_foot():
     sc.body_qd[:, 2] = -(1.0e-3 + cfg.approach_allowance) / DT
     got, _ = sc.step(cfg)
     np.testing.assert_allclose(got["force_n"], 0.0, atol=1e-2)
+
+
+def test_placed_reset_draws_immediately_and_matches_twin():
+    rng = np.random.default_rng(9)
+    W = 200
+    state = AdhesionState(W, DEV)
+    init = random_state(W, rng)
+    state.assign(init)
+    mask = rng.integers(0, 2, W).astype(np.int32)
+    u = rng.uniform(0, 1, (W, 4)).astype(np.float32)
+    prob = rng.choice([0.0, 0.85, 1.0], W).astype(np.float32)
+    adhesion_reset(
+        state,
+        wp.array(mask, dtype=wp.int32, device=DEV),
+        wp.array(u, dtype=float, device=DEV),
+        wp.array(prob, dtype=float, device=DEV),
+    )
+    ref = adhesion_reset_ref(init, mask, u, prob)
+    got = state.numpy()
+    for name in INT_FIELDS:
+        np.testing.assert_array_equal(got[name], ref[name], err_msg=name)
+    reset = mask != 0
+    assert (got["epm_on"][reset & (prob == 1.0)] == 1).all()
+    assert (got["epm_on"][reset & (prob == 0.0)] == 0).all()
+    assert (got["failed_count"][reset & (prob == 0.0)] == 1).all()

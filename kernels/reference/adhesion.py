@@ -138,11 +138,15 @@ def new_adhesion_state_ref(num_worlds: int) -> dict[str, np.ndarray]:
     return st
 
 
-def adhesion_reset_ref(state: dict[str, np.ndarray], mask) -> dict[str, np.ndarray]:
+def adhesion_reset_ref(
+    state: dict[str, np.ndarray], mask, uniforms=None, prob_attach=None
+) -> dict[str, np.ndarray]:
     """Twin of ``adhesion_reset``: reset the feet of worlds with ``mask`` != 0 (returns a copy).
 
     EPM state and command off, timers 0, draw_ok 0, armed 1 (every foot on the surface
-    draws at the next step), failed_count 0, events 0. Outputs are left as they are.
+    draws at the next step), failed_count 0, events 0. With ``uniforms`` (W, 4) and
+    ``prob_attach`` (W,) the robot is placed with its magnets on: every foot draws now and
+    starts attached (EPM on) when the draw succeeds. Outputs are left as they are.
     """
     st = {k: v.copy() for k, v in state.items()}
     m = np.asarray(mask) != 0
@@ -158,6 +162,15 @@ def adhesion_reset_ref(state: dict[str, np.ndarray], mask) -> dict[str, np.ndarr
     ):
         st[name][m] = 0
     st["armed"][m] = 1
+    if uniforms is not None:
+        ok = (np.asarray(uniforms, np.float32) < np.asarray(prob_attach, np.float32)[:, None])
+        ok = ok.astype(np.int32)
+        for name in ("draw_ok", "epm_on", "epm_cmd"):
+            st[name][m] = ok[m]
+        st["armed"][m] = 0
+        st["touchdown_event"][m] = 1
+        st["failed_event"][m] = 1 - ok[m]
+        st["failed_count"][m] = 1 - ok[m]
     return st
 
 
