@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -30,7 +31,7 @@ from magwarp.kernels.reference.adhesion import (
     new_adhesion_state_ref,
 )
 
-DEV = "cpu"
+DEV = os.environ.get("MAGWARP_TEST_DEVICE", "cpu")  # cuda:0 on a GPU host
 R_FACE = 0.031  # face radius [m]
 H_FACE = 0.013  # face plane below the foot body origin [m]
 DT = 2.5e-3

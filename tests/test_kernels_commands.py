@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -10,7 +11,7 @@ import warp as wp
 from magwarp.kernels import commands as K
 from magwarp.kernels.reference import commands as R
 
-DEV = "cpu"
+DEV = os.environ.get("MAGWARP_TEST_DEVICE", "cpu")  # cuda:0 on a GPU host
 
 
 def _run(u: np.ndarray, mask: np.ndarray, ranges: R.CommandRanges, init: float = 9.0):

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import os
 
 import numpy as np
 import pytest
@@ -20,7 +21,7 @@ from magwarp.kernels.reference.curriculum import (
     theta_schedule,
 )
 
-DEV = "cpu"
+DEV = os.environ.get("MAGWARP_TEST_DEVICE", "cpu")  # cuda:0 on a GPU host
 S = CurriculumSchedule()
 PI2 = math.pi / 2
 

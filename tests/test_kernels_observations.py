@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import warp as wp
 from magwarp.kernels import observations as K
 from magwarp.kernels.reference import observations as R
 
-DEV = "cpu"
+DEV = os.environ.get("MAGWARP_TEST_DEVICE", "cpu")  # cuda:0 on a GPU host
 ALPHA = R.FILTER_ALPHA
 
 

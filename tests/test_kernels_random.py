@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import warp as wp
 from magwarp.kernels.random import seed_rng, seed_rng_ref, uniform_fill, uniform_fill_ref
 
-DEV = "cpu"
+DEV = os.environ.get("MAGWARP_TEST_DEVICE", "cpu")  # cuda:0 on a GPU host
 
 
 def draws(seed: int, n: int = 256, m: int = 8, calls: int = 3) -> list[np.ndarray]:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from dataclasses import replace
 
 import numpy as np
@@ -10,7 +11,7 @@ import warp as wp
 from magwarp.kernels import randomization as K
 from magwarp.kernels.reference import randomization as R
 
-DEV = "cpu"
+DEV = os.environ.get("MAGWARP_TEST_DEVICE", "cpu")  # cuda:0 on a GPU host
 DT = 2.5e-3
 FIELDS = ("kp", "kd", "friction", "noise_scale", "delay_steps", "ankle_kp", "ankle_kd", "ori_bias")
 
@@ -55,7 +56,12 @@ def test_kernel_vs_twin_and_ranges(rng):
     r = R.RandomizationRanges(noise_scale=(0.5, 1.5))
     got, ref = _run(u, mask, r)
     for f in FIELDS:
-        np.testing.assert_allclose(got[f], getattr(ref, f), rtol=1e-6, atol=1e-9, err_msg=f)
+        if f == "delay_steps":
+            # float32 rounding (FMA on CUDA) may move a draw that sits on a half step
+            diff = np.abs(got[f] - ref.delay_steps)
+            assert diff.max() <= 1 and (diff > 0).mean() < 0.01, f
+            continue
+        np.testing.assert_allclose(got[f], getattr(ref, f), rtol=2e-6, atol=1e-9, err_msg=f)
     m = mask != 0
     for f, rng_ in (("kp", r.kp_scale), ("kd", r.kd_scale), ("friction", r.friction),
                     ("noise_scale", r.noise_scale), ("ankle_kp", r.ankle_kp),

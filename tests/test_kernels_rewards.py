@@ -4,6 +4,7 @@ default variant's design properties (monotone in penalties, typical magnitudes).
 from __future__ import annotations
 
 import dataclasses
+import os
 
 import numpy as np
 import pytest
@@ -18,7 +19,7 @@ from magwarp.kernels.reference.rewards import (
 )
 from magwarp.kernels.rewards import compute_rewards
 
-DEVICE = "cpu"
+DEVICE = os.environ.get("MAGWARP_TEST_DEVICE", "cpu")  # cuda:0 on a GPU host
 VARIANTS = {"default": RewardParams.default(), "literal": RewardParams.literal()}
 IDX = TERM_INDEX
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import os
+
 import numpy as np
 import pytest
 import warp as wp
@@ -9,7 +11,7 @@ from magwarp.kernels.reference import termination as ref
 from magwarp.kernels.reference.termination import TerminationParams
 from magwarp.kernels.termination import check_termination
 
-DEVICE = "cpu"
+DEVICE = os.environ.get("MAGWARP_TEST_DEVICE", "cpu")  # cuda:0 on a GPU host
 G = 9.81
 
 
