@@ -33,9 +33,10 @@ def _root() -> None:
 
 
 def _register() -> None:
-    from magwarp.cli import commands_sim
+    from magwarp.cli import commands_sim, commands_train
 
     commands_sim.register(app)
+    commands_train.register(app)
 
 
 def main(argv: list[str] | None = None) -> None:

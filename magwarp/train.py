@@ -1,0 +1,835 @@
+"""Training driver behind ``magwarp train``: presets, resolved config, PPO run, outputs.
+
+One frozen dataclass tree, :class:`TrainConfig` (``env``: the env's :class:`EnvConfig`,
+``ppo``: :class:`PPOSettings`, ``run``: :class:`RunSettings`), is built from a preset
+(``paper``, ``gpu``, ``smoke``), the CLI's options and ``--set`` overrides with dotted
+names (``env.sim.physics_dt=...``, ``ppo.learning_rate=...``, ``run.checkpoint_every=...``).
+:func:`train` builds the env and the learner, optionally restores a checkpoint, runs the
+iterations and writes ``config.json``, ``metrics.csv``, TensorBoard events and
+``checkpoints/`` under the output folder. See docs/training.md.
+
+Importing this module imports torch but not warp (the env is imported when a run starts).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import csv
+import dataclasses
+import json
+import math
+import os
+import signal
+import sys
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from magwarp.config import (
+    CurriculumSettings,
+    EnvConfig,
+    SimConfig,
+    apply_overrides,
+    config_hash,
+    describe,
+    flatten,
+    from_dict,
+    to_dict,
+)
+from magwarp.errors import ConfigError, DeviceError, MagwarpError
+
+
+class OutputError(MagwarpError):
+    """An output folder that cannot be created or written, or that already holds a run."""
+
+
+# --------------------------------------------------------------------------- config tree
+
+
+@dataclass(frozen=True)
+class PPOSettings:
+    """PPO, estimator and network hyper-parameters (``magwarp.rl.ppo.PPOConfig``, frozen).
+
+    Network sizes are comma-separated strings so that ``--set`` can change them.
+    """
+
+    num_steps_per_env: int = 24
+    """Rollout length T: policy steps per world per iteration."""
+    gamma: float = 0.99
+    """Discount."""
+    lam: float = 0.95
+    """GAE lambda."""
+    clip_param: float = 0.2
+    """PPO surrogate ratio clip."""
+    value_clip: float = 0.2
+    """Value-loss clip (<= 0: unclipped MSE)."""
+    value_loss_coef: float = 1.0
+    entropy_coef: float = 0.005
+    num_learning_epochs: int = 5
+    num_mini_batches: int = 4
+    max_grad_norm: float = 1.0
+    """Global gradient-norm clip of the actor-critic."""
+    learning_rate: float = 1e-3
+    """Initial actor-critic learning rate (a resumed run continues with the saved one)."""
+    schedule: str = "adaptive"
+    """adaptive (KL-driven learning rate) or fixed."""
+    desired_kl: float = 0.01
+    lr_factor: float = 1.5
+    lr_min: float = 1e-5
+    lr_max: float = 1e-2
+    advantage_normalization: str = "rollout"
+    """rollout, minibatch or none."""
+    estimator_learning_rate: float = 1e-3
+    """The estimator's own Adam learning rate (fixed)."""
+    estimator_max_grad_norm: float = 1.0
+    estimator_lin_vel_weight: float = 1.0
+    estimator_height_weight: float = 100.0
+    """Foot heights in m: x100 weighs a 1 cm error like a 0.1 m/s velocity error."""
+    estimator_contact_weight: float = 1.0
+    estimator_skip_reset_samples: bool = True
+    """Mask the estimator sample right after each reset (its target is the terminal state)."""
+    actor_hidden: str = "256,128,64"
+    """Actor MLP hidden sizes, comma-separated."""
+    critic_hidden: str = "256,128,64"
+    """Critic MLP hidden sizes, comma-separated."""
+    estimator_hidden: str = "256,128"
+    """Estimator MLP hidden sizes, comma-separated."""
+    init_std: float = 1.0
+    """Initial action std of the 12 joint actions."""
+    magnet_init_std: float = 1.0
+    """Initial action std of the 4 magnet commands."""
+    magnet_mean_init: float = 0.5
+    """Initial bias of the magnet outputs (0.5 = on half the time)."""
+    normalize_observations: bool = True
+    normalizer_clip: float = 5.0
+    normalizer_update_until: int | None = None
+    """Iteration from which the observation statistics freeze (None: never)."""
+
+    def to_ppo_config(self):
+        """The learner's ``PPOConfig`` (ConfigError on an invalid value)."""
+        from magwarp.rl.ppo import PPOConfig
+
+        kwargs: dict[str, Any] = dataclasses.asdict(self)
+        for name in ("actor_hidden", "critic_hidden", "estimator_hidden"):
+            kwargs[name] = _parse_hidden(kwargs[name], f"ppo.{name}")
+        try:
+            return PPOConfig(**kwargs)
+        except ValueError as e:
+            raise ConfigError(f"ppo: {e}") from None
+
+
+def _parse_hidden(text: str, key: str) -> tuple[int, ...]:
+    try:
+        sizes = tuple(int(p) for p in str(text).split(",") if p.strip())
+    except ValueError:
+        raise ConfigError(f"{key}: expected comma-separated integers, got {text!r}") from None
+    if not sizes or min(sizes) < 1:
+        raise ConfigError(f"{key}: expected positive layer sizes, got {text!r}")
+    return sizes
+
+
+@dataclass(frozen=True)
+class RunSettings:
+    """Length, checkpointing, seeding and logging of a training run."""
+
+    iterations: int = 35000
+    """Absolute iteration to stop at (a run resumed at k runs iterations - k more)."""
+    checkpoint_every: int = 500
+    """Write checkpoints/iter_XXXXXX.pt every K iterations (0: only at the end and on SIGINT)."""
+    seed: int = 0
+    """Learner seed: network init, action noise, mini-batch order (--seed also sets env.seed)."""
+    tensorboard: bool = True
+    """Write TensorBoard event files into the output folder (if tensorboard is installed)."""
+    print_every: int = 0
+    """Without a terminal: print a progress line every N iterations (0: about 20 per run)."""
+
+
+@dataclass(frozen=True)
+class TrainConfig:
+    """Everything ``magwarp train`` uses: the env, the learner and the run."""
+
+    env: EnvConfig = field(default_factory=EnvConfig)
+    ppo: PPOSettings = field(default_factory=PPOSettings)
+    run: RunSettings = field(default_factory=RunSettings)
+
+
+# --------------------------------------------------------------------------- presets
+
+PAPER_THETA_RAMP = 20000
+PAPER_KAPPA_BASE = 0.99975
+PAPER_FLAT_END = 1200
+PAPER_SMOOTH_START = 1000
+
+
+def scaled_curriculum(
+    flat_end: int, theta_ramp: int, p_ramp: int, p_final: float = 0.85
+) -> CurriculumSettings:
+    """The paper's four-part shape with other breakpoints, kappa's rate rescaled.
+
+    kappa_base = 0.99975 ** (20000 / theta_ramp), so kappa reaches the paper's value
+    (0.99975 ** 20000 = 0.00673) at the end of the theta ramp; smooth_start keeps the
+    paper's ratio to flat_end (1000 / 1200); Prob_attach starts where the theta ramp ends.
+    """
+    return CurriculumSettings(
+        flat_end=flat_end,
+        theta_ramp=theta_ramp,
+        p_start=flat_end + theta_ramp,
+        p_ramp=p_ramp,
+        p_final=p_final,
+        kappa_base=PAPER_KAPPA_BASE ** (PAPER_THETA_RAMP / theta_ramp),
+        smooth_start=round(PAPER_SMOOTH_START * flat_end / PAPER_FLAT_END),
+    )
+
+
+def _paper() -> TrainConfig:
+    """The paper's breakpoints (CurriculumSettings defaults), 4096 worlds, 35 000 iterations."""
+    return TrainConfig(
+        env=EnvConfig(num_worlds=4096, device="cuda"),
+        ppo=PPOSettings(),
+        run=RunSettings(iterations=35000, checkpoint_every=500),
+    )
+
+
+# ~0.9 s per iteration on one H100 (4096 x 24 steps at the measured 132 k env steps/s of
+# docs/performance.md, plus the update): 1500 iterations ~ 22 min.
+GPU_FLAT_END = 150
+GPU_THETA_RAMP = 750
+GPU_P_RAMP = 450
+GPU_HOLD = 150
+
+
+def _gpu() -> TrainConfig:
+    """Same shape, one GPU: flat 150, theta ramp 750, p ramp 450, hold 150 (1500 it)."""
+    cur = scaled_curriculum(GPU_FLAT_END, GPU_THETA_RAMP, GPU_P_RAMP)
+    total = cur.p_start + cur.p_ramp + GPU_HOLD
+    return TrainConfig(
+        env=EnvConfig(num_worlds=4096, device="cuda", curriculum=cur),
+        ppo=PPOSettings(num_steps_per_env=24),
+        run=RunSettings(iterations=total, checkpoint_every=100),
+    )
+
+
+def _smoke() -> TrainConfig:
+    """CPU smoke run: 4 worlds, 8 steps per rollout, 3 iterations touching phases 1 and 2."""
+    cur = dataclasses.replace(scaled_curriculum(1, 4, 4), smooth_start=1)
+    return TrainConfig(
+        env=EnvConfig(
+            num_worlds=4, device="cpu", curriculum=cur, sim=SimConfig(episode_length_s=0.2)
+        ),
+        ppo=PPOSettings(num_steps_per_env=8, num_learning_epochs=2, num_mini_batches=2),
+        run=RunSettings(iterations=3, checkpoint_every=2),
+    )
+
+
+PRESETS: dict[str, Callable[[], TrainConfig]] = {"paper": _paper, "gpu": _gpu, "smoke": _smoke}
+DEFAULT_PRESET = "paper"
+
+
+def preset_config(name: str) -> TrainConfig:
+    """The config tree of a named preset (ConfigError if there is none)."""
+    if name not in PRESETS:
+        raise ConfigError(f"unknown preset {name!r} (use one of: {', '.join(PRESETS)})")
+    return PRESETS[name]()
+
+
+def apply_ablations(
+    cfg: TrainConfig,
+    *,
+    no_curriculum: bool = False,
+    no_probabilistic: bool = False,
+    no_modeling: bool = False,
+) -> TrainConfig:
+    """The paper's ablations (DESIGN.md sections 3-4), each on top of Full.
+
+    w/o curriculum: ``env.curriculum.curriculum = False``; w/o probabilistic adhesion:
+    ``env.curriculum.probabilistic = False``; w/o modeling: ``env.adhesion.mode = "ideal"``
+    and ``env.curriculum.probabilistic = False``.
+    """
+    env = cfg.env
+    cur, adh = env.curriculum, env.adhesion
+    if no_curriculum:
+        cur = dataclasses.replace(cur, curriculum=False)
+    if no_probabilistic or no_modeling:
+        cur = dataclasses.replace(cur, probabilistic=False)
+    if no_modeling:
+        adh = dataclasses.replace(adh, mode="ideal")
+    if cur is env.curriculum and adh is env.adhesion:
+        return cfg
+    return dataclasses.replace(cfg, env=dataclasses.replace(env, curriculum=cur, adhesion=adh))
+
+
+def _ablation_name(cfg: TrainConfig) -> str:
+    c, a = cfg.env.curriculum, cfg.env.adhesion
+    if a.mode == "ideal":
+        return "w/o modeling"
+    if not c.curriculum:
+        return "w/o curriculum"
+    if not c.probabilistic:
+        return "w/o probabilistic"
+    return "full"
+
+
+# --------------------------------------------------------------------------- resolution
+
+
+@dataclass
+class TrainOptions:
+    """What the command line asked for; None / False = not given."""
+
+    preset: str | None = None
+    device: str | None = None
+    worlds: int | None = None
+    iterations: int | None = None
+    seed: int | None = None
+    checkpoint_every: int | None = None
+    no_curriculum: bool = False
+    no_probabilistic: bool = False
+    no_modeling: bool = False
+    overrides: tuple[str, ...] = ()
+    out: Path | None = None
+    resume: Path | None = None
+
+
+def config_from_json(text: str) -> TrainConfig:
+    """Rebuild a TrainConfig from the JSON string a checkpoint or config.json stores."""
+    try:
+        data = json.loads(text)
+    except (TypeError, ValueError) as e:
+        raise ConfigError(f"saved training config is not valid JSON: {e}") from None
+    if isinstance(data, dict) and "config" in data and "env" not in data:
+        data = data["config"]
+    try:
+        return from_dict(TrainConfig, data)
+    except (TypeError, AttributeError) as e:
+        raise ConfigError(f"saved training config does not fit this magwarp: {e}") from None
+
+
+def resolve_config(
+    opts: TrainOptions, ckpt: dict[str, Any] | None = None
+) -> tuple[str, TrainConfig]:
+    """(preset name, config): preset or checkpoint config, then options, then ``--set``.
+
+    With a checkpoint, its saved config is the base and only the options given override
+    it; ``--preset`` must then name the checkpoint's preset, and ``--seed`` its seed (the
+    checkpoint's RNG states are restored, so another seed would change nothing).
+    """
+    from magwarp.rl.checkpoint import CheckpointError
+
+    if ckpt is not None:
+        extra = ckpt.get("extra", {})
+        if "config" not in extra:
+            raise CheckpointError(
+                "checkpoint has no training config (not written by magwarp train)"
+            )
+        cfg = config_from_json(extra["config"])
+        name = str(extra.get("preset", "custom"))
+        if opts.preset is not None and opts.preset != name:
+            preset_config(opts.preset)  # unknown names get the usual error
+            raise ConfigError(
+                f"--preset {opts.preset} differs from the checkpoint's preset {name}: a resumed "
+                "run uses the checkpoint's config (override fields with --set)"
+            )
+        if opts.seed is not None and opts.seed != cfg.run.seed:
+            raise ConfigError(
+                f"--seed {opts.seed} differs from the checkpoint's seed {cfg.run.seed}: a resumed "
+                "run restores the checkpoint's RNG states"
+            )
+    else:
+        name = opts.preset or DEFAULT_PRESET
+        cfg = preset_config(name)
+    env, run = cfg.env, cfg.run
+    if opts.device is not None:
+        env = dataclasses.replace(env, device=opts.device)
+    if opts.worlds is not None:
+        env = dataclasses.replace(env, num_worlds=int(opts.worlds))
+    if opts.seed is not None:
+        env = dataclasses.replace(env, seed=int(opts.seed))
+        run = dataclasses.replace(run, seed=int(opts.seed))
+    if opts.iterations is not None:
+        run = dataclasses.replace(run, iterations=int(opts.iterations))
+    if opts.checkpoint_every is not None:
+        run = dataclasses.replace(run, checkpoint_every=int(opts.checkpoint_every))
+    cfg = dataclasses.replace(cfg, env=env, run=run)
+    cfg = apply_ablations(
+        cfg, no_curriculum=opts.no_curriculum, no_probabilistic=opts.no_probabilistic,
+        no_modeling=opts.no_modeling,
+    )  # fmt: skip
+    cfg = apply_overrides(cfg, list(opts.overrides))
+    validate(cfg)
+    return name, cfg
+
+
+def validate(cfg: TrainConfig) -> None:
+    """Cheap checks that need neither warp nor an env (ConfigError, one line)."""
+    if cfg.env.num_worlds < 1:
+        raise ConfigError(f"--worlds (env.num_worlds) must be >= 1, got {cfg.env.num_worlds}")
+    if cfg.run.iterations < 0:
+        raise ConfigError(f"--iterations must be >= 0, got {cfg.run.iterations}")
+    if cfg.run.checkpoint_every < 0:
+        raise ConfigError(f"--checkpoint-every must be >= 0, got {cfg.run.checkpoint_every}")
+    if cfg.run.print_every < 0:
+        raise ConfigError(f"run.print_every must be >= 0, got {cfg.run.print_every}")
+    dev = cfg.env.device
+    if not (dev == "cpu" or dev.startswith("cuda")):
+        raise DeviceError(f"unknown device {dev!r} (use cpu or cuda)")
+    cfg.ppo.to_ppo_config()
+
+
+def layout_hash(cfg: TrainConfig) -> str:
+    """Observation-layout hash of a config, computed without building the env."""
+    from magwarp.kernels.reference.observations import observation_layout
+
+    obs = cfg.env.observations
+    return observation_layout(obs.history, obs.filter_alpha).hash()
+
+
+# --------------------------------------------------------------------------- docs table
+
+
+def _md(text: str) -> str:
+    return str(text).replace("|", "\\|")
+
+
+def config_markdown() -> str:
+    """docs/config.md: every ``--set`` key of ``magwarp train`` and the presets' values."""
+    lines = [
+        "# Configuration keys",
+        "",
+        "Generated from `magwarp.config.describe(magwarp.train.TrainConfig)` and the presets;",
+        "`tests/test_train.py` checks that this file is current. Regenerate with",
+        '`python -c "import magwarp.train as t; t.write_config_doc()"`.',
+        "",
+        "Every key can be set with `magwarp train --set key=value` (repeatable, applied in",
+        "order after the preset and the other options). Booleans take true/false, tuples",
+        "comma-separated values, `None` clears an optional field. Defaults below are the",
+        "dataclass defaults; the presets change the keys listed in the second table.",
+        "",
+        "| key | type | default | meaning |",
+        "|---|---|---|---|",
+    ]
+    for key, tname, default, doc in describe(TrainConfig):
+        lines.append(f"| `{key}` | {_md(tname)} | `{_md(default)}` | {_md(doc)} |")
+    base = flatten(TrainConfig())
+    flat = {name: flatten(PRESETS[name]()) for name in PRESETS}
+    lines += [
+        "",
+        "## Preset values (keys that differ from the defaults)",
+        "",
+        "| key | default | " + " | ".join(PRESETS) + " |",
+        "|---|---|" + "---|" * len(PRESETS),
+    ]
+    for key in base:
+        vals = [flat[name][key] for name in PRESETS]
+        if any(v != base[key] for v in vals):
+            cells = " | ".join(f"`{_md(repr(v))}`" for v in vals)
+            lines.append(f"| `{key}` | `{_md(repr(base[key]))}` | {cells} |")
+    return "\n".join(lines) + "\n"
+
+
+def config_doc_path() -> Path:
+    return Path(__file__).resolve().parent.parent / "docs" / "config.md"
+
+
+def write_config_doc(path: str | os.PathLike | None = None) -> Path:
+    path = Path(path) if path is not None else config_doc_path()
+    path.write_text(config_markdown())
+    return path
+
+
+# --------------------------------------------------------------------------- outputs
+
+
+def default_out_dir(preset: str, resume: Path | None) -> Path:
+    """A resumed run continues in the checkpoint's run folder; a fresh one gets runs/NAME-TIME."""
+    if resume is not None:
+        parent = resume.resolve().parent
+        return parent.parent if parent.name == "checkpoints" else parent
+    return Path("runs") / f"{preset}-{time.strftime('%Y%m%d-%H%M%S')}"
+
+
+def prepare_out_dir(out: Path, resuming: bool) -> Path:
+    """Create ``out`` (and checkpoints/), check it is writable (OutputError otherwise)."""
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "checkpoints").mkdir(exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=out, prefix=".write-test-"):
+            pass
+    except OSError as e:
+        raise OutputError(f"cannot write to --out {out}: {e.strerror or e}") from None
+    if not resuming and (out / "config.json").exists():
+        raise OutputError(
+            f"--out {out} already holds a run (config.json); pick another folder or --resume"
+        )
+    return out
+
+
+def _config_json(cfg: TrainConfig, preset: str) -> str:
+    from magwarp import __version__
+
+    doc = {
+        "preset": preset,
+        "ablation": _ablation_name(cfg),
+        "config_hash": config_hash(cfg),
+        "magwarp_version": __version__,
+        "config": to_dict(cfg),
+    }
+    return json.dumps(doc, indent=2, default=str)
+
+
+class MetricsLog:
+    """metrics.csv (one row per iteration, every scalar) and TensorBoard scalars.
+
+    On resume the CSV keeps only the rows before the start iteration, and the event
+    writer purges later steps, so the files describe the resumed history.
+    """
+
+    def __init__(self, out: Path, start: int, tensorboard: bool, note: Callable[[str], None]):
+        self.path = out / "metrics.csv"
+        self._kept: list[dict[str, str]] = []
+        if start > 0 and self.path.is_file():
+            with self.path.open(newline="") as f:
+                for row in csv.DictReader(f):
+                    with contextlib.suppress(KeyError, ValueError):
+                        if int(row["iteration"]) < start:
+                            self._kept.append(row)
+        self._file = None
+        self._writer: csv.DictWriter | None = None
+        self.columns: list[str] = []
+        self.tb = None
+        if tensorboard:
+            try:
+                from torch.utils.tensorboard import SummaryWriter
+            except ImportError:
+                note("tensorboard is not installed: no event files (pip install tensorboard)")
+            else:
+                self.tb = SummaryWriter(log_dir=str(out), purge_step=start if start > 0 else None)
+
+    def write(self, row: dict[str, Any]) -> None:
+        if self._writer is None:
+            self.columns = list(row)
+            self._file = self.path.open("w", newline="")
+            self._writer = csv.DictWriter(self._file, fieldnames=self.columns, restval="",
+                                          extrasaction="ignore")  # fmt: skip
+            self._writer.writeheader()
+            for old in self._kept:
+                self._writer.writerow(old)
+        self._writer.writerow({k: "" if v is None else v for k, v in row.items()})
+        self._file.flush()
+        if self.tb is not None:
+            step = int(row["iteration"])
+            for k, v in row.items():
+                if k != "iteration" and isinstance(v, int | float) and v is not None:
+                    self.tb.add_scalar(k, float(v), step)
+
+    def close(self) -> None:
+        if self._file is not None:
+            self._file.close()
+        if self.tb is not None:
+            self.tb.flush()
+            self.tb.close()
+
+
+class Progress:
+    """A rich progress bar on a terminal; otherwise a plain line every ``every`` iterations."""
+
+    def __init__(self, start: int, stop: int, every: int, console=None):
+        from rich.console import Console
+
+        self.console = console or Console()
+        self.start, self.stop = start, stop
+        n = max(stop - start, 1)
+        self.every = every if every > 0 else max(1, math.ceil(n / 20))
+        self._bar = None
+        if self.console.is_terminal:
+            from rich.progress import (
+                BarColumn,
+                MofNCompleteColumn,
+                TextColumn,
+                TimeElapsedColumn,
+                TimeRemainingColumn,
+            )
+            from rich.progress import Progress as RichProgress
+
+            self._bar = RichProgress(
+                BarColumn(bar_width=20), MofNCompleteColumn(), TimeElapsedColumn(),
+                TimeRemainingColumn(), TextColumn("{task.fields[info]}"), console=self.console,
+            )  # fmt: skip
+            self._task = self._bar.add_task("train", total=stop, completed=start, info="")
+            self._bar.start()
+
+    @staticmethod
+    def info(row: dict[str, Any], bar: bool = False) -> str:
+        ep = row.get("mean_episode_length")
+        ep_s = "-" if ep is None else f"{ep:.0f}"
+        head = "" if bar else f"it {row['iteration'] + 1} | "
+        return (
+            f"{head}{row['steps_per_s']:,.0f} steps/s | reward {row['mean_reward']:+.4f} | "
+            f"ep len {ep_s} | theta {row['theta_deg']:.1f} deg | p_attach {row['p_attach']:.3f}"
+        )
+
+    def update(self, row: dict[str, Any]) -> None:
+        done = row["iteration"] + 1
+        if self._bar is not None:
+            self._bar.update(self._task, completed=done, info=self.info(row, bar=True))
+        elif (done - self.start) % self.every == 0 or done == self.stop:
+            self.console.print(self.info(row), highlight=False, soft_wrap=True)
+
+    def close(self) -> None:
+        if self._bar is not None:
+            self._bar.stop()
+
+
+class _LoggedEnv:
+    """The env as the runner sees it, with the reward's multiplicative factor as one more
+    logged term (copied into a preallocated tensor: no host work in the step)."""
+
+    def __init__(self, env):
+        import torch
+
+        self._env = env
+        self.term_names = (*env.term_names, "factor")
+        self._terms = torch.zeros(env.num_worlds, len(self.term_names), device=env.terms.device)
+
+    def __getattr__(self, name: str):
+        return getattr(self._env, name)
+
+    def step(self, actions, contact_prob=None):
+        obs, reward, done, extras = self._env.step(actions, contact_prob=contact_prob)
+        self._terms[:, :-1].copy_(extras["terms"])
+        self._terms[:, -1].copy_(extras["factor"])
+        return obs, reward, done, {**extras, "terms": self._terms}
+
+    def reset(self):
+        return self._env.reset()
+
+    def set_iteration(self, iteration: int) -> None:
+        self._env.set_iteration(iteration)
+
+
+# --------------------------------------------------------------------------- run
+
+
+@dataclass
+class Session:
+    """A built env + runner, ready to ``learn`` from ``start``."""
+
+    cfg: TrainConfig
+    preset: str
+    env: Any
+    runner: Any
+    start: int
+
+
+def _warp_quiet() -> None:
+    import warp as wp
+
+    with contextlib.suppress(AttributeError):
+        wp.config.log_level = wp.LOG_WARNING
+    wp.config.quiet = True
+
+
+def check_device(device: str) -> str:
+    """DeviceError unless both torch and Warp can use ``device``; returns Warp's name."""
+    import torch
+
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise DeviceError(f"device {device!r} requested but torch sees no CUDA GPU here")
+    _warp_quiet()
+    from magwarp.env import resolve_device
+
+    return resolve_device(device)
+
+
+def build_session(cfg: TrainConfig, preset: str, ckpt: dict[str, Any] | None = None) -> Session:
+    """Build the env and the learner; with ``ckpt``, restore learner, RNG and iteration.
+
+    The env always starts fresh episodes: its in-flight episode state is not in the
+    checkpoint. The Warp RNG state is restored when the world count is unchanged.
+    """
+    import numpy as np
+    import torch
+    import warp as wp
+
+    from magwarp.rl import OnPolicyRunner, check_layout_hash, restore
+
+    check_device(cfg.env.device)
+    start = 0
+    if ckpt is not None:
+        check_layout_hash(ckpt, layout_hash(cfg))
+        start = int(ckpt["iteration"])
+    from magwarp.env import ClimbEnv
+
+    env = ClimbEnv(cfg.env, iteration=start)
+    runner = OnPolicyRunner(_LoggedEnv(env), cfg.ppo.to_ppo_config(), seed=cfg.run.seed)
+    if ckpt is not None:
+        check_layout_hash(ckpt, env.layout.hash())
+        restore(runner, ckpt)
+        rng = ckpt["extra"].get("warp_rng")
+        if rng is not None and tuple(rng.shape) == (env.num_worlds,):
+            host = torch.as_tensor(rng).cpu().numpy().astype(np.uint32)
+            env.buf.rng.assign(wp.array(host, dtype=wp.uint32, device=env.device))
+        else:
+            # another world count: a fresh stream, distinct from the original run's
+            from magwarp.kernels import random as krng
+
+            krng.seed_rng(cfg.env.seed + 7919 * (start + 1), env.buf.rng)
+    return Session(cfg=cfg, preset=preset, env=env, runner=runner, start=start)
+
+
+def checkpoint_extra(session: Session) -> dict[str, Any]:
+    """The ``extra`` dict of a training checkpoint (plain data only)."""
+    import numpy as np
+    import torch
+
+    env, runner = session.env, session.runner
+    return {
+        "curriculum_iteration": int(runner.iteration),
+        "warp_rng": torch.from_numpy(env.buf.rng.numpy().astype(np.int64)),
+        "obs_layout_hash": env.layout.hash(),
+        "config": _config_json(session.cfg, session.preset),
+        "config_hash": config_hash(session.cfg),
+        "preset": session.preset,
+        "num_worlds": int(env.num_worlds),
+    }
+
+
+def save_training_checkpoint(session: Session, out: Path, numbered: bool = True) -> Path:
+    """checkpoints/iter_XXXXXX.pt (if ``numbered``) and checkpoints/last.pt, atomically."""
+    from magwarp.rl import save_checkpoint
+
+    extra = checkpoint_extra(session)
+    folder = out / "checkpoints"
+    if numbered:
+        save_checkpoint(folder / f"iter_{session.runner.iteration:06d}.pt", session.runner, extra)
+    return save_checkpoint(folder / "last.pt", session.runner, extra)
+
+
+def schedule_row(env, it: int) -> dict[str, Any]:
+    """Curriculum values of iteration ``it`` (host-side twin: no device read)."""
+    from magwarp.kernels.reference import curriculum as cur
+
+    s = env.schedule
+    fixed_theta = env.cfg.theta_deg is not None
+    return {
+        "phase": int(cur.curriculum_phase(it, s)),
+        "theta_deg": math.degrees(env.theta),
+        "p_attach": float(env.p_attach),
+        "kappa": float(cur.kappa_schedule(it, s)),
+        "adhesion_on": 1 if fixed_theta else int(cur.adhesion_enabled(it, s)),
+        "smooth_on": int(cur.smoothness_enabled(it, s)),
+    }
+
+
+@dataclass
+class TrainResult:
+    out: Path
+    iteration: int
+    """The next iteration to run (what the last checkpoint stores)."""
+    interrupted: bool
+    checkpoint: Path | None
+    history: list[dict[str, Any]]
+
+
+def train(
+    opts: TrainOptions, console=None, note: Callable[[str], None] | None = None
+) -> TrainResult:
+    """Resolve the config, build, (restore,) run and write every output; see module doc.
+
+    A first SIGINT finishes the current iteration, writes the checkpoint and returns with
+    ``interrupted=True`` (the CLI then exits 130); a second one aborts at once.
+    """
+    from magwarp.rl import load_checkpoint
+
+    note = note or (lambda msg: print(f"magwarp: {msg}", file=sys.stderr))
+    ckpt = load_checkpoint(opts.resume) if opts.resume is not None else None
+    preset, cfg = resolve_config(opts, ckpt)
+    if ckpt is not None:
+        check_layout_hash_early(ckpt, cfg)
+        start = int(ckpt["iteration"])
+        if cfg.run.iterations <= start:
+            raise ConfigError(
+                f"checkpoint is at iteration {start}; --iterations {cfg.run.iterations} leaves "
+                "nothing to run (--iterations is the absolute iteration to stop at)"
+            )
+    check_device(cfg.env.device)
+    out = opts.out if opts.out is not None else default_out_dir(preset, opts.resume)
+    out = prepare_out_dir(Path(out), resuming=ckpt is not None)
+    (out / "config.json").write_text(_config_json(cfg, preset) + "\n")
+
+    session = build_session(cfg, preset, ckpt)
+    start, stop = session.start, cfg.run.iterations
+    log = MetricsLog(out, start, cfg.run.tensorboard, note)
+    progress = Progress(start, stop, cfg.run.print_every, console)
+    stop_flag = {"sigint": False}
+    t_start = time.perf_counter()
+
+    def on_iteration(it: int, stats: dict[str, Any]) -> bool:
+        row = {"iteration": it, **schedule_row(session.env, it)}
+        row.update((k, v) for k, v in stats.items() if k != "iteration")
+        row["wall_s"] = time.perf_counter() - t_start
+        log.write(row)
+        progress.update(row)
+        every = cfg.run.checkpoint_every
+        if every > 0 and (it + 1) % every == 0 and it + 1 < stop:
+            save_training_checkpoint(session, out)
+        return stop_flag["sigint"]
+
+    def on_sigint(signum, frame):
+        if stop_flag["sigint"]:
+            raise KeyboardInterrupt
+        stop_flag["sigint"] = True
+        note("interrupt: finishing this iteration and writing a checkpoint (Ctrl-C again aborts)")
+
+    installed, previous = False, None
+    with contextlib.suppress(ValueError):  # not the main thread: no handler
+        previous = signal.signal(signal.SIGINT, on_sigint)
+        installed = True
+    try:
+        history = session.runner.learn(start, stop, on_iteration=on_iteration)
+    finally:
+        progress.close()
+        log.close()
+        if installed:
+            signal.signal(signal.SIGINT, previous if previous is not None else signal.SIG_DFL)
+    path = save_training_checkpoint(session, out)
+    return TrainResult(
+        out=out, iteration=int(session.runner.iteration), interrupted=stop_flag["sigint"],
+        checkpoint=path, history=history,
+    )  # fmt: skip
+
+
+def check_layout_hash_early(ckpt: dict[str, Any], cfg: TrainConfig) -> None:
+    """Compare the checkpoint's observation-layout hash before building anything."""
+    from magwarp.rl import check_layout_hash
+
+    check_layout_hash(ckpt, layout_hash(cfg))
+
+
+__all__ = [
+    "DEFAULT_PRESET",
+    "PRESETS",
+    "MetricsLog",
+    "OutputError",
+    "PPOSettings",
+    "Progress",
+    "RunSettings",
+    "Session",
+    "TrainConfig",
+    "TrainOptions",
+    "TrainResult",
+    "apply_ablations",
+    "build_session",
+    "checkpoint_extra",
+    "config_from_json",
+    "config_markdown",
+    "preset_config",
+    "resolve_config",
+    "save_training_checkpoint",
+    "scaled_curriculum",
+    "train",
+    "validate",
+    "write_config_doc",
+]

@@ -1,0 +1,346 @@
+"""`magwarp train`: presets, config resolution, outputs, checkpoints, resume, SIGINT, errors.
+
+The end-to-end runs use the smoke preset on the CPU (4 worlds, 8 steps per rollout); one
+session-scoped fixture runs them once for all tests.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import os
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+import torch
+from magwarp.cli.app import main
+from magwarp.kernels.reference.curriculum import (
+    CurriculumSchedule,
+    curriculum_phase,
+    kappa_schedule,
+)
+from magwarp.kernels.reference.rewards import REWARD_TERMS
+from magwarp.kernels.reference.termination import CAUSE_NAMES
+
+from magwarp.config import ConfigError, flatten
+from magwarp.train import (
+    PRESETS,
+    PPOSettings,
+    TrainConfig,
+    TrainOptions,
+    config_doc_path,
+    config_markdown,
+    preset_config,
+    resolve_config,
+)
+
+REPO = Path(__file__).resolve().parent.parent
+LOSS_COLUMNS = (
+    "ppo/surrogate",
+    "ppo/value",
+    "ppo/entropy",
+    "ppo/kl",
+    "ppo/estimator",
+    "ppo/lr",
+    "mean_reward",
+)
+
+
+def _rows(path: Path) -> list[dict[str, str]]:
+    with path.open(newline="") as f:
+        return list(csv.DictReader(f))
+
+
+def _train(*args: str) -> None:
+    main(["train", "--preset", "smoke", "--device", "cpu", *args])
+
+
+@pytest.fixture(scope="session")
+def runs(tmp_path_factory):
+    """A: 4 smoke iterations. B, C: both resumed from A's iteration-2 checkpoint to 4."""
+    root = tmp_path_factory.mktemp("train")
+    a, b, c = root / "A", root / "B", root / "C"
+    _train("--out", str(a), "--iterations", "4")
+    ckpt = a / "checkpoints" / "iter_000002.pt"
+    for out in (b, c):
+        main(["train", "--resume", str(ckpt), "--out", str(out), "--iterations", "4"])
+    return {"A": a, "B": b, "C": c, "ckpt": ckpt, "root": root}
+
+
+# ---------------------------------------------------------------------- end to end
+
+
+def test_smoke_run_writes_every_output(runs):
+    a = runs["A"]
+    assert (a / "config.json").is_file()
+    assert list(a.glob("events.out.tfevents.*")), "no TensorBoard event file"
+    names = sorted(p.name for p in (a / "checkpoints").glob("*.pt"))
+    assert names == ["iter_000002.pt", "iter_000004.pt", "last.pt"]
+    rows = _rows(a / "metrics.csv")
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2, 3]
+    cols = set(rows[0])
+    for term in (*REWARD_TERMS, "factor"):
+        assert f"term/{term}" in cols
+    for cause in CAUSE_NAMES.values():
+        assert f"termination/{cause}" in cols
+    for key in ("theta_deg", "p_attach", "kappa", "steps_per_s", "mean_episode_length",
+                "ppo/estimator_lin_vel", "ppo/estimator_height", "ppo/estimator_contact",
+                *LOSS_COLUMNS):  # fmt: skip
+        assert key in cols, key
+    # the smoke schedule: flat_end 1, theta ramp 4 -> phases 1, 1, 2, 2 and 0, 0, 22.5, 45 deg
+    assert [int(r["phase"]) for r in rows] == [1, 1, 2, 2]
+    assert [float(r["theta_deg"]) for r in rows] == pytest.approx([0.0, 0.0, 22.5, 45.0])
+    assert [int(r["adhesion_on"]) for r in rows] == [0, 0, 1, 1]
+    assert float(rows[3]["kappa"]) < float(rows[2]["kappa"]) < 1.0
+    assert all(float(r["p_attach"]) == 1.0 for r in rows)
+
+
+def test_checkpoint_loads_weights_only(runs):
+    data = torch.load(runs["A"] / "checkpoints" / "last.pt", weights_only=True)
+    assert data["iteration"] == 4
+    extra = data["extra"]
+    assert extra["curriculum_iteration"] == 4
+    assert extra["preset"] == "smoke"
+    assert extra["warp_rng"].dtype == torch.int64 and extra["warp_rng"].shape == (4,)
+    assert len(extra["obs_layout_hash"]) == 16
+    from magwarp.train import config_from_json
+
+    cfg = config_from_json(extra["config"])
+    assert cfg == dataclasses.replace(
+        preset_config("smoke"),
+        env=dataclasses.replace(preset_config("smoke").env, device="cpu"),
+        run=dataclasses.replace(preset_config("smoke").run, iterations=4),
+    )
+
+
+def test_resumed_runs_are_identical(runs):
+    """Two runs resumed from one checkpoint with the same seed give identical losses.
+
+    (A resumed run is not identical to the uninterrupted one: the env starts fresh
+    episodes, its in-flight episode state is not saved; see docs/training.md.)
+    """
+    b, c = _rows(runs["B"] / "metrics.csv"), _rows(runs["C"] / "metrics.csv")
+    assert [int(r["iteration"]) for r in b] == [2, 3]
+    for rb, rc in zip(b, c, strict=True):
+        for key in LOSS_COLUMNS:
+            assert rb[key] == rc[key], key
+    ckb = torch.load(runs["B"] / "checkpoints" / "last.pt", weights_only=True)
+    ckc = torch.load(runs["C"] / "checkpoints" / "last.pt", weights_only=True)
+    for key, value in ckb["actor_critic"].items():
+        assert torch.equal(value, ckc["actor_critic"][key]), key
+    assert torch.equal(ckb["extra"]["warp_rng"], ckc["extra"]["warp_rng"])
+
+
+def test_restored_learner_equals_saved(runs):
+    from magwarp.rl import load_checkpoint
+    from magwarp.train import build_session
+
+    ckpt = load_checkpoint(runs["ckpt"])
+    preset, cfg = resolve_config(TrainOptions(), ckpt)
+    s = build_session(cfg, preset, ckpt)
+    r = s.runner
+    assert s.start == r.iteration == 2
+    for name, module in (
+        ("actor_critic", r.policy.actor_critic),
+        ("estimator", r.policy.estimator),
+        ("obs_normalizer", r.policy.obs_normalizer),
+        ("privileged_normalizer", r.policy.privileged_normalizer),
+    ):
+        state = module.state_dict()
+        assert state.keys() == ckpt[name].keys()
+        for key, value in state.items():
+            assert torch.equal(value, ckpt[name][key]), f"{name}.{key}"
+    saved = ckpt["optimizer"]["state"]
+    for idx, st in r.alg.optimizer.state_dict()["state"].items():
+        for key, value in st.items():
+            assert torch.equal(torch.as_tensor(value), torch.as_tensor(saved[idx][key]))
+    assert r.alg.learning_rate == ckpt["learning_rate"]
+    assert torch.equal(torch.get_rng_state(), ckpt["rng"]["torch_cpu"])
+    assert torch.equal(r.shuffle_generator.get_state(), ckpt["rng"]["shuffle_generator"])
+    assert torch.equal(r.action_generator.get_state(), ckpt["rng"]["action_generator"])
+    rng = torch.from_numpy(s.env.buf.rng.numpy().astype("int64"))
+    assert torch.equal(rng, ckpt["extra"]["warp_rng"])
+    assert s.env.iteration == 2
+
+
+def test_resume_in_place_keeps_earlier_rows(runs, tmp_path):
+    d = tmp_path / "D"
+    shutil.copytree(runs["A"], d)
+    main(["train", "--resume", str(d / "checkpoints" / "iter_000002.pt"), "--iterations", "3"])
+    rows = _rows(d / "metrics.csv")
+    assert [int(r["iteration"]) for r in rows] == [0, 1, 2]
+    original = _rows(runs["A"] / "metrics.csv")
+    assert rows[:2] == original[:2]
+    assert torch.load(d / "checkpoints" / "last.pt", weights_only=True)["iteration"] == 3
+
+
+def test_sigint_checkpoints_and_exits_130(tmp_path):
+    out = tmp_path / "run"
+    cmd = [sys.executable, "-m", "magwarp.cli", "train", "--preset", "smoke", "--device", "cpu",
+           "--out", str(out), "--iterations", "200", "--checkpoint-every", "0"]  # fmt: skip
+    proc = subprocess.Popen(cmd, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True, env={**os.environ, "PYTHONUNBUFFERED": "1"})  # fmt: skip
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            path = out / "metrics.csv"
+            if path.is_file() and len(path.read_text().splitlines()) >= 2:
+                break
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.2)
+        proc.send_signal(signal.SIGINT)
+        stdout, stderr = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 130, stderr
+    assert "interrupted at iteration" in stdout
+    data = torch.load(out / "checkpoints" / "last.pt", weights_only=True)
+    done = len(_rows(out / "metrics.csv"))
+    assert 1 <= data["iteration"] == done < 200
+    assert (out / "checkpoints" / f"iter_{done:06d}.pt").is_file()
+
+
+# ---------------------------------------------------------------------- config
+
+
+def test_presets_breakpoints():
+    paper = preset_config("paper").env.curriculum
+    assert (paper.flat_end, paper.theta_ramp, paper.p_start, paper.p_ramp, paper.p_final) == (
+        1200, 20000, 21200, 13800, 0.85,
+    )  # fmt: skip
+    assert preset_config("paper").run.iterations == 35000
+    gpu = preset_config("gpu")
+    g = gpu.env.curriculum
+    assert g.p_start == g.flat_end + g.theta_ramp
+    assert g.p_start + g.p_ramp < gpu.run.iterations  # a hold at p_final
+    assert 1500 <= gpu.run.iterations <= 3000
+    assert gpu.env.num_worlds == 4096 and gpu.ppo.num_steps_per_env == 24
+    # kappa reaches the paper's value at the end of the theta ramp
+    sp = CurriculumSchedule(kappa_start=paper.flat_end)
+    sg = CurriculumSchedule(kappa_base=g.kappa_base, kappa_start=g.flat_end)
+    k_paper = kappa_schedule(paper.flat_end + paper.theta_ramp, sp)
+    k_gpu = kappa_schedule(g.flat_end + g.theta_ramp, sg)
+    assert k_gpu == pytest.approx(k_paper, rel=1e-9)
+    assert k_paper == pytest.approx(0.0067337, rel=1e-4)
+    assert g.smooth_start == round(1000 * g.flat_end / 1200)
+    s = preset_config("smoke")
+    sched = CurriculumSchedule(flat_end=s.env.curriculum.flat_end,
+                               p_start=s.env.curriculum.p_start)  # fmt: skip
+    phases = {int(curriculum_phase(t, sched)) for t in range(s.run.iterations)}
+    assert phases == {1, 2}
+    assert s.env.device == "cpu" and s.env.num_worlds == 4
+
+
+def test_ablation_flags():
+    _, full = resolve_config(TrainOptions(preset="smoke"))
+    assert full.env.curriculum.curriculum and full.env.curriculum.probabilistic
+    assert full.env.adhesion.mode == "realistic"
+    _, c = resolve_config(TrainOptions(preset="smoke", no_curriculum=True))
+    assert not c.env.curriculum.curriculum and c.env.curriculum.probabilistic
+    _, p = resolve_config(TrainOptions(preset="smoke", no_probabilistic=True))
+    assert p.env.curriculum.curriculum and not p.env.curriculum.probabilistic
+    assert p.env.adhesion.mode == "realistic"
+    _, m = resolve_config(TrainOptions(preset="smoke", no_modeling=True))
+    assert m.env.adhesion.mode == "ideal" and not m.env.curriculum.probabilistic
+    assert m.env.curriculum.curriculum
+    for cfg in (c, p, m):  # nothing else changes
+        diff = {k for k, v in flatten(cfg).items() if flatten(full)[k] != v}
+        assert diff <= {"env.curriculum.curriculum", "env.curriculum.probabilistic",
+                        "env.adhesion.mode"}  # fmt: skip
+
+
+def test_options_and_set_overrides():
+    opts = TrainOptions(
+        preset="smoke", worlds=7, seed=3, iterations=9, checkpoint_every=4,
+        overrides=("env.sim.physics_dt=0.002", "ppo.learning_rate=3e-4",
+                   "ppo.actor_hidden=64,32", "run.tensorboard=false", "env.num_worlds=5"),
+    )  # fmt: skip
+    _, cfg = resolve_config(opts)
+    assert cfg.env.sim.physics_dt == 0.002 and cfg.ppo.learning_rate == 3e-4
+    assert cfg.env.seed == cfg.run.seed == 3
+    assert cfg.run.iterations == 9 and cfg.run.checkpoint_every == 4
+    assert cfg.env.num_worlds == 5  # --set is applied after the options
+    assert cfg.run.tensorboard is False
+    assert cfg.ppo.to_ppo_config().actor_hidden == (64, 32)
+    with pytest.raises(ConfigError, match="unknown config key"):
+        resolve_config(TrainOptions(preset="smoke", overrides=("ppo.nope=1",)))
+    with pytest.raises(ConfigError, match="comma-separated integers"):
+        resolve_config(TrainOptions(preset="smoke", overrides=("ppo.actor_hidden=a,b",)))
+    with pytest.raises(ConfigError, match="schedule"):
+        resolve_config(TrainOptions(preset="smoke", overrides=("ppo.schedule=cosine",)))
+
+
+def test_ppo_settings_mirror_ppoconfig():
+    from magwarp.rl.ppo import PPOConfig
+
+    mine = {f.name for f in dataclasses.fields(PPOSettings)}
+    theirs = {f.name for f in dataclasses.fields(PPOConfig)}
+    assert mine == theirs
+    assert PPOSettings().to_ppo_config() == PPOConfig()
+
+
+def test_config_doc_is_current():
+    assert config_doc_path().read_text() == config_markdown(), (
+        'docs/config.md is stale: run python -c "import magwarp.train as t; t.write_config_doc()"'
+    )
+    text = config_markdown()
+    for key in ("env.sim.physics_dt", "ppo.learning_rate", "run.checkpoint_every",
+                "env.curriculum.flat_end"):  # fmt: skip
+        assert f"`{key}`" in text
+    assert set(PRESETS) == {"paper", "gpu", "smoke"}
+    assert TrainConfig() == TrainConfig()
+
+
+# ---------------------------------------------------------------------- CLI errors
+
+
+def _cli_error(capsys, *args: str) -> str:
+    with pytest.raises(SystemExit) as exc:
+        main(["train", *args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1, err
+    assert err[0].startswith("magwarp: error: ")
+    return err[0]
+
+
+def test_cli_errors_one_line_exit_2(capsys, tmp_path):
+    assert "not found" in _cli_error(capsys, "--resume", str(tmp_path / "missing.pt"))
+    assert "unknown preset" in _cli_error(capsys, "--preset", "nope")
+    assert "malformed --set" in _cli_error(capsys, "--preset", "smoke", "--set", "novalue")
+    assert "unknown config key" in _cli_error(capsys, "--preset", "smoke", "--set", "a.b=1")
+    assert ">= 1" in _cli_error(capsys, "--preset", "smoke", "--worlds", "0")
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint")
+    assert "corrupt" in _cli_error(capsys, "--resume", str(bad))
+    blocker = tmp_path / "file"
+    blocker.write_text("x")
+    msg = _cli_error(capsys, "--preset", "smoke", "--out", str(blocker / "sub"))
+    assert "cannot write" in msg
+    if not torch.cuda.is_available():
+        assert "no CUDA" in _cli_error(capsys, "--preset", "smoke", "--device", "cuda")
+
+
+def test_cli_layout_mismatch_and_resume_conflicts(capsys, runs, tmp_path):
+    ckpt = str(runs["ckpt"])
+    out = str(tmp_path / "x")
+    msg = _cli_error(capsys, "--resume", ckpt, "--out", out, "--set", "env.observations.history=2")
+    assert "layout mismatch" in msg
+    assert "differs" in _cli_error(capsys, "--resume", ckpt, "--out", out, "--preset", "gpu")
+    assert "nothing to run" in _cli_error(capsys, "--resume", ckpt, "--iterations", "2")
+
+
+def test_cli_exit_code_in_subprocess(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "magwarp.cli", "train", "--preset", "smoke", "--set", "oops"],
+        cwd=REPO, capture_output=True, text=True, timeout=120,
+    )  # fmt: skip
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert lines == ["magwarp: error: malformed --set 'oops': expected key=value"]
