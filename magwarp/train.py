@@ -97,9 +97,10 @@ class PPOSettings:
     """Critic MLP hidden sizes, comma-separated."""
     estimator_hidden: str = "256,128"
     """Estimator MLP hidden sizes, comma-separated."""
-    init_std: float = 1.0
-    """Initial action std of the 12 joint actions."""
-    magnet_init_std: float = 1.0
+    init_std: float = 0.3
+    """Initial action std of the 12 joint actions (1.0 drives the multiplicative reward's
+    penalty factor to ~1e-4 and nothing is learned; docs/training.md)."""
+    magnet_init_std: float = 0.5
     """Initial action std of the 4 magnet commands."""
     magnet_mean_init: float = 0.5
     """Initial bias of the magnet outputs (0.5 = on half the time)."""

@@ -83,6 +83,8 @@ def test_wheel_contains_the_mapped_packages_and_assets(wheel_dir):
         "magwarp/__init__.py",
         "magwarp/env.py",
         "magwarp/rl/ppo.py",
+        "magwarp/evaluation/metrics.py",
+        "magwarp/train.py",
         "magwarp/kernels/__init__.py",
         "magwarp/kernels/adhesion.py",
         "magwarp/kernels/reference/adhesion.py",

@@ -49,7 +49,7 @@ def test_toy_env_satisfies_protocol():
 def test_ppo_learns_toy_task():
     env = ToyVecEnv(num_worlds=32, seed=3, fail_error=100.0)
     # a contextual bandit: short horizon, so the critic's targets stay small
-    cfg = PPOConfig(num_steps_per_env=16, gamma=0.5, **SMALL)
+    cfg = PPOConfig(num_steps_per_env=16, gamma=0.5, init_std=1.0, magnet_init_std=1.0, **SMALL)
     runner = OnPolicyRunner(env, cfg, seed=3)
     probe = torch.rand(256, 6, generator=torch.Generator().manual_seed(9)) * 2 - 1
     err0 = _mean_action_error(runner, env, probe)

@@ -53,8 +53,8 @@ class PPOConfig:
     actor_hidden: tuple[int, ...] = (256, 128, 64)
     critic_hidden: tuple[int, ...] = (256, 128, 64)
     estimator_hidden: tuple[int, ...] = (256, 128)
-    init_std: float = 1.0
-    magnet_init_std: float = 1.0
+    init_std: float = 0.3  # joint actions; see docs/training.md for why not 1.0
+    magnet_init_std: float = 0.5
     magnet_mean_init: float = 0.5
     # observation normalization
     normalize_observations: bool = True

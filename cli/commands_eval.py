@@ -1,0 +1,92 @@
+"""``magwarp eval``: the paper's evaluation metrics for a controller (docs/evaluation.md)."""
+
+from __future__ import annotations
+
+import sys
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+
+def register(app: typer.Typer) -> None:
+    app.command("eval")(evaluate)
+
+
+def evaluate(
+    policy: Annotated[
+        str | None,
+        typer.Option(metavar="PATH", help="Policy to evaluate: a magwarp train checkpoint (.pt)."),
+    ] = None,
+    controller: Annotated[
+        str | None,
+        typer.Option(
+            metavar="NAME",
+            help="Built-in controller: hold (nominal pose, magnets ON, standing command).",
+        ),
+    ] = None,
+    episodes: Annotated[int, typer.Option(help="Episodes per condition (N).")] = 100,
+    horizon: Annotated[float, typer.Option(help="Episode horizon T_hor [s].")] = 10.0,
+    p_attach: Annotated[
+        str, typer.Option(metavar="P[,P...]", help="Prob_attach values in [0, 1], comma-separated.")
+    ] = "1.0,0.85",
+    theta: Annotated[
+        str,
+        typer.Option(
+            metavar="DEG[,DEG...]",
+            help="Surface inclination [deg]: 0 floor, 90 wall, 180 ceiling; comma-separated.",
+        ),
+    ] = "90",
+    patches: Annotated[
+        str,
+        typer.Option(
+            metavar="SPEC", help="Non-ferromagnetic rectangles x0:y0:x1:y1[,...] [m] (no force)."
+        ),
+    ] = "",
+    device: Annotated[str, typer.Option(help="cpu or cuda.")] = "cpu",
+    worlds: Annotated[
+        int | None, typer.Option(help="Parallel worlds (default: min(episodes, 64)).")
+    ] = None,
+    seed: Annotated[int, typer.Option(help="Seed of the env's random streams.")] = 0,
+    set_: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            metavar="KEY=VALUE",
+            help="Override an env config field (see `magwarp config`).",
+        ),
+    ] = None,
+    label: Annotated[
+        str | None,
+        typer.Option(help="Row name in the tables (default: the checkpoint's ablation or hold)."),
+    ] = None,
+    json_: Annotated[
+        Path | None, typer.Option("--json", metavar="PATH", help="Write the results as JSON.")
+    ] = None,
+    markdown: Annotated[
+        Path | None,
+        typer.Option(metavar="PATH", help="Write a markdown table in the layout of Table I."),
+    ] = None,
+) -> None:
+    """Evaluate a controller: velocity RMSE, early termination, walking time, retention and
+    recovery rate (dT = 1.2, 2.4, 3.6 s) over N episodes, with the realistic adhesion model.
+    """
+    from rich.console import Console
+
+    from magwarp.evaluation import report
+    from magwarp.evaluation.runner import EvalOptions, evaluate, parse_float_list
+
+    opts = EvalOptions(
+        episodes=episodes, horizon_s=horizon,
+        p_attach=parse_float_list(p_attach, "--p-attach", 0.0, 1.0),
+        theta_deg=parse_float_list(theta, "--theta", 0.0, 180.0),
+        patches=patches, device=device, worlds=worlds, seed=seed,
+        overrides=tuple(set_ or ()), label=label, controller=controller, policy=policy,
+    )  # fmt: skip
+    err = Console(stderr=True, highlight=False)
+    doc = evaluate(opts, note=lambda msg: err.print(f"magwarp: {msg}", soft_wrap=True))
+    report.print_table(doc, Console(highlight=False, width=None if sys.stdout.isatty() else 160))
+    if json_ is not None:
+        typer.echo(f"wrote {report.write_json(doc, json_)}")
+    if markdown is not None:
+        typer.echo(f"wrote {report.write_markdown([doc], markdown)}")

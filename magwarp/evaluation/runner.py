@@ -1,0 +1,513 @@
+"""Run a controller in the climbing env and log every episode for the paper's metrics.
+
+For each evaluated condition (theta, p_attach) the env runs ``ceil(N / W)`` batches on its
+W parallel worlds; in a batch every world starts a fresh episode at a reset and is counted
+until that first episode ends (the env resets it and starts another, which is not
+counted). The env's own episode length is the horizon, so its time-out ends the
+episode at T_hor and its fall / stuck criteria are the early terminations.
+
+Per control step, on the env's device (torch views of the env's Warp arrays, one host
+read every ten steps to stop a batch early once every world has ended):
+
+- velocity sample ``[vx, vy, wz]`` (``base_lin_vel_h[:2]``, ``base_ang_vel_h[2]``) against
+  the episode's command, for steps after which the world did not end;
+- retention sample: per leg, clock stance (``swing == 0``) and ``attached and force_n > 0``
+  for every step of the episode, the last one included;
+- adhesion failures: the increase of ``failed_count`` (cumulative per foot since the reset)
+  over the step, for steps after which the world did not end, plus the failed draws of
+  the placement at the reset (time 0).
+
+The env resets an ended world inside ``step``: its pose, velocities and failure counters
+then already describe the next episode, so the last step of every episode contributes no
+velocity sample and its failures are not seen (docs/evaluation.md quantifies this); its
+clock and adhesion outputs are not refreshed by the reset and are still the step's own.
+
+Evaluation conditions are the same for every controller: the adhesion section is the
+default realistic model (``adhesion.mode = "realistic"``, whatever a policy was trained
+with) with ``--patches``; only p_attach, theta and the patches change, and ``--set`` may
+change other keys (not the ones the options pin).
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import json
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, Protocol
+
+from magwarp.config import AdhesionSettings, EnvConfig, apply_overrides, to_dict
+from magwarp.errors import ConfigError, DeviceError, MagwarpError
+from magwarp.evaluation.metrics import EpisodeLog, summarize
+
+MAX_DEFAULT_WORLDS = 64
+STOP_CHECK_EVERY = 10
+"""Control steps between host reads of "has every world ended?"."""
+
+PINNED_KEYS: dict[str, str] = {
+    "num_worlds": "--worlds",
+    "device": "--device",
+    "seed": "--seed",
+    "theta_deg": "--theta",
+    "p_attach": "--p-attach",
+    "sim.episode_length_s": "--horizon",
+    "adhesion.patches": "--patches",
+}
+"""``--set`` keys that an option of ``magwarp eval`` owns."""
+
+
+class NotAvailableError(MagwarpError):
+    """A controller kind that this version of magwarp cannot evaluate yet."""
+
+
+@dataclass(frozen=True)
+class EvalOptions:
+    """What ``magwarp eval`` was asked (see cli/commands_eval.py for the meanings)."""
+
+    episodes: int = 100
+    horizon_s: float = 10.0
+    p_attach: tuple[float, ...] = (1.0, 0.85)
+    theta_deg: tuple[float, ...] = (90.0,)
+    patches: str = ""
+    device: str = "cpu"
+    worlds: int | None = None
+    seed: int = 0
+    overrides: tuple[str, ...] = ()
+    label: str | None = None
+    controller: str | None = None
+    policy: str | None = None
+
+    @property
+    def num_worlds(self) -> int:
+        if self.worlds is not None:
+            return int(self.worlds)
+        return min(self.episodes, MAX_DEFAULT_WORLDS)
+
+
+# --------------------------------------------------------------------------- parsing
+
+
+def parse_float_list(text: str, option: str, lo: float, hi: float) -> tuple[float, ...]:
+    """``"1.0,0.85"`` -> (1.0, 0.85); ConfigError if empty, not numbers or outside [lo, hi]."""
+    items = [s.strip() for s in str(text).split(",") if s.strip()]
+    if not items:
+        raise ConfigError(f"{option}: expected comma-separated numbers, got {text!r}")
+    out = []
+    for s in items:
+        try:
+            v = float(s)
+        except ValueError:
+            raise ConfigError(f"{option}: {s!r} is not a number") from None
+        if not math.isfinite(v) or not lo <= v <= hi:
+            raise ConfigError(f"{option}: {s} is outside [{lo:g}, {hi:g}]")
+        out.append(v)
+    return tuple(out)
+
+
+def check_patches(spec: str) -> str:
+    """Validate a ``--patches`` spec (rectangles ``x0:y0:x1:y1[,...]`` in metres)."""
+    if not spec.strip():
+        return ""
+    from magwarp.env import parse_patches
+
+    rects = parse_patches(spec)
+    for x0, y0, x1, y1 in rects.tolist():
+        if not all(math.isfinite(v) for v in (x0, y0, x1, y1)):
+            raise ConfigError(f"--patches {spec!r}: coordinates must be finite")
+        if x1 <= x0 or y1 <= y0:
+            raise ConfigError(f"--patches {spec!r}: a rectangle has zero area")
+    return spec.strip()
+
+
+def validate(opts: EvalOptions) -> None:
+    """Cheap checks of the options (no env, no warp): ConfigError with one line."""
+    if opts.episodes < 1:
+        raise ConfigError(f"--episodes must be >= 1, got {opts.episodes}")
+    if not (math.isfinite(opts.horizon_s) and opts.horizon_s > 0):
+        raise ConfigError(f"--horizon must be > 0 s, got {opts.horizon_s}")
+    if opts.num_worlds < 1:
+        raise ConfigError(f"--worlds must be >= 1, got {opts.worlds}")
+    if not opts.p_attach:
+        raise ConfigError("--p-attach: give at least one value")
+    for p in opts.p_attach:
+        if not 0.0 <= p <= 1.0:
+            raise ConfigError(f"--p-attach: {p:g} is outside [0, 1]")
+    for th in opts.theta_deg:
+        if not 0.0 <= th <= 180.0:
+            raise ConfigError(f"--theta: {th:g} is outside [0, 180] degrees")
+    dev = opts.device
+    if not (dev == "cpu" or dev.startswith("cuda")):
+        raise DeviceError(f"unknown device {dev!r} (use cpu or cuda)")
+    for item in opts.overrides:
+        key = item.partition("=")[0].strip()
+        if key == "adhesion.mode":
+            raise ConfigError(
+                "--set adhesion.mode: evaluation always uses the realistic adhesion model"
+            )
+        if key in PINNED_KEYS:
+            raise ConfigError(f"--set {key}: set by {PINNED_KEYS[key]}, not by --set")
+
+
+# --------------------------------------------------------------------------- controllers
+
+
+class Controller(Protocol):
+    """What the runner drives: ``bind`` once to the env, ``act`` every control step."""
+
+    name: str
+    standing: bool
+    """True: the controller is evaluated under the standing command (0, 0, 0)."""
+    default_label: str
+
+    def base_env_config(self) -> EnvConfig: ...
+
+    def bind(self, env) -> None: ...
+
+    def describe(self) -> dict[str, Any]: ...
+
+    def act(self, env) -> tuple[Any, Any]:
+        """(actions (W, 16), contact_prob (W, 4) or None) for the env's current state."""
+        ...
+
+
+class HoldController:
+    """Joints held at the nominal pose (zero joint actions), magnets commanded ON (1.0),
+    the standing command, the simulator's contact flag in place of an estimator."""
+
+    name = "hold"
+    standing = True
+    default_label = "hold"
+
+    def base_env_config(self) -> EnvConfig:
+        return EnvConfig()
+
+    def bind(self, env) -> None:
+        self._actions = env.actions.new_zeros(env.actions.shape)
+        self._actions[:, 12:] = 1.0
+
+    def describe(self) -> dict[str, Any]:
+        return {}
+
+    def act(self, env):
+        return self._actions, None
+
+
+class PolicyController:
+    """A ``magwarp train`` checkpoint (.pt): deterministic actions of the concurrent policy,
+    its estimator's contact probability as c~ (``ConcurrentPolicy.act_inference``)."""
+
+    name = "policy"
+    standing = False
+
+    def __init__(self, path: Path):
+        from magwarp.rl import load_checkpoint
+        from magwarp.rl.checkpoint import config_from_checkpoint
+
+        self.path = Path(path)
+        self.ckpt = load_checkpoint(self.path, map_location="cpu")
+        self.ppo = config_from_checkpoint(self.ckpt)
+        extra = self.ckpt.get("extra", {})
+        self.train_env: EnvConfig | None = None
+        self.ablation: str | None = None
+        self.preset: str | None = None
+        if "config" in extra:
+            from magwarp.train import config_from_json
+
+            self.train_env = config_from_json(extra["config"]).env
+            with contextlib.suppress(TypeError, ValueError, AttributeError):
+                saved = json.loads(extra["config"])
+                self.ablation = saved.get("ablation")
+                self.preset = saved.get("preset")
+        self.default_label = self.ablation or self.path.stem
+        self.policy = None
+
+    def base_env_config(self) -> EnvConfig:
+        """The env the policy was trained in (observation layout, timing, DR, commands)."""
+        return self.train_env or EnvConfig()
+
+    def bind(self, env) -> None:
+        from magwarp.rl import CheckpointError, ConcurrentPolicy, check_layout_hash
+        from magwarp.rl.protocol import torch_device
+
+        check_layout_hash(self.ckpt, env.layout.hash())
+        dims = self.ckpt["dims"]
+        want = {"obs": env.obs.shape[1], "privileged": env.privileged.shape[1],
+                "actions": env.num_actions, "estimator_offset": env.estimator_offset}  # fmt: skip
+        for k, v in want.items():
+            if int(dims.get(k, -1)) != int(v):
+                raise CheckpointError(
+                    f"checkpoint does not fit the env: {k} is {dims.get(k)} there, {v} here"
+                )
+        c = self.ppo
+        pol = ConcurrentPolicy(
+            int(dims["obs"]), int(dims["privileged"]), int(dims["estimator_offset"]),
+            int(dims["actions"]), c.actor_hidden, c.critic_hidden, c.estimator_hidden,
+            normalize=c.normalize_observations, normalizer_clip=c.normalizer_clip,
+        )  # fmt: skip
+        try:
+            pol.actor_critic.load_state_dict(self.ckpt["actor_critic"])
+            pol.estimator.load_state_dict(self.ckpt["estimator"])
+            pol.obs_normalizer.load_state_dict(self.ckpt["obs_normalizer"])
+            pol.privileged_normalizer.load_state_dict(self.ckpt["privileged_normalizer"])
+        except (RuntimeError, KeyError, ValueError) as e:
+            first = str(e).strip().splitlines()[0] if str(e).strip() else type(e).__name__
+            raise CheckpointError(f"checkpoint does not fit the policy: {first}") from None
+        self.policy = pol.to(torch_device(env.device)).eval()
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "policy": str(self.path),
+            "checkpoint_iteration": int(self.ckpt["iteration"]),
+            "ablation": self.ablation,
+            "preset": self.preset,
+        }
+
+    def act(self, env):
+        return self.policy.act_inference(env.obs)
+
+
+def make_controller(controller: str | None, policy: str | None) -> Controller:
+    """The controller of ``--controller`` / ``--policy`` (exactly one must be given)."""
+    if controller is not None and policy is not None:
+        raise ConfigError("give either --policy or --controller, not both")
+    if controller is None and policy is None:
+        raise ConfigError("nothing to evaluate: give --policy PATH.pt or --controller hold|mpc")
+    if policy is not None:
+        if policy == "pretrained":
+            raise NotAvailableError("--policy pretrained: no trained policy ships yet (not "
+                                    "available yet)")  # fmt: skip
+        if Path(policy).suffix.lower() == ".onnx":
+            raise NotAvailableError(
+                f"--policy {policy}: evaluating exported ONNX policies is not available yet "
+                "(use the .pt checkpoint)"
+            )
+        return PolicyController(Path(policy))
+    if controller == "hold":
+        return HoldController()
+    if controller == "mpc":
+        raise NotAvailableError("--controller mpc: the MPC baseline is not available yet")
+    raise ConfigError(f"unknown controller {controller!r} (use hold or mpc, or --policy PATH)")
+
+
+# --------------------------------------------------------------------------- env setup
+
+
+def eval_env_config(
+    base: EnvConfig, opts: EvalOptions, standing: bool, theta_deg: float, p_attach: float
+) -> EnvConfig:
+    """The env config of one evaluation condition (see the module docstring)."""
+    cfg = dataclasses.replace(
+        base,
+        num_worlds=opts.num_worlds,
+        device=opts.device,
+        seed=int(opts.seed),
+        theta_deg=float(theta_deg),
+        p_attach=float(p_attach),
+        sim=dataclasses.replace(base.sim, episode_length_s=float(opts.horizon_s)),
+        adhesion=dataclasses.replace(AdhesionSettings(), patches=opts.patches),
+        commands=dataclasses.replace(base.commands, standing_fraction=1.0 if standing else 0.0),
+    )
+    cfg = apply_overrides(cfg, list(opts.overrides))
+    if cfg.adhesion.mode != "realistic":  # unreachable through --set (pinned): a safeguard
+        raise ConfigError("evaluation always uses the realistic adhesion model")
+    control_dt = cfg.sim.physics_dt * cfg.sim.decimation
+    steps = round(opts.horizon_s / control_dt)
+    if steps < 1 or abs(steps * control_dt - opts.horizon_s) > 1e-6:
+        raise ConfigError(
+            f"--horizon {opts.horizon_s:g} s is not a whole number of control steps "
+            f"({control_dt * 1e3:g} ms)"
+        )
+    return cfg
+
+
+def check_device(device: str) -> str:
+    """DeviceError unless torch and Warp can both use ``device``; Warp made quiet."""
+    import torch
+    import warp as wp
+
+    if device.startswith("cuda") and not torch.cuda.is_available():
+        raise DeviceError(f"device {device!r} requested but torch sees no CUDA GPU here")
+    with contextlib.suppress(AttributeError):
+        wp.config.log_level = wp.LOG_WARNING
+    wp.config.quiet = True
+    from magwarp.env import resolve_device
+
+    return resolve_device(device)
+
+
+def set_condition(env, theta_deg: float, p_attach: float) -> None:
+    """Point a built env at another (theta, p_attach) and restart its RNG from the seed.
+
+    Every condition therefore sees the same random streams (the same commands and draws
+    as far as the trajectories agree), as if the env had been built for it.
+    """
+    from magwarp.kernels import random as krng
+
+    env.cfg = dataclasses.replace(env.cfg, theta_deg=float(theta_deg), p_attach=float(p_attach))
+    env.set_iteration(0)
+    krng.seed_rng(env.cfg.seed, env.buf.rng)
+
+
+# --------------------------------------------------------------------------- episodes
+
+
+def run_batch(env, controller: Controller, take: int) -> list[EpisodeLog]:
+    """Reset every world, run until each world's first episode ended; logs of worlds < take."""
+    import torch
+    import warp as wp
+
+    t = wp.to_torch
+    W, T, dt = env.num_worlds, env.max_episode_steps, env.control_dt
+    horizon = T * dt
+    env.reset()
+    dev = env.obs.device
+    lin, ang = t(env.buf.meas["base_lin_vel_h"]), t(env.buf.meas["base_ang_vel_h"])
+    swing = t(env.buf.swing)
+    ad = env.adhesion
+    attached, force, failed = t(ad.attached), t(ad.force_n), t(ad.failed_count)
+    with torch.inference_mode():
+        command = t(env.buf.command).clone()
+        failed_prev = failed.clone()
+        placement = failed.sum(1).to(torch.int64)
+        active = torch.ones(W, dtype=torch.bool, device=dev)
+        sq_sum = torch.zeros(W, dtype=torch.float64, device=dev)
+        n_vel = torch.zeros(W, dtype=torch.int64, device=dev)
+        n_stance = torch.zeros(W, dtype=torch.int64, device=dev)
+        n_kept = torch.zeros(W, dtype=torch.int64, device=dev)
+        fails = torch.zeros(T, W, dtype=torch.int64, device=dev)
+        end_step = torch.full((W,), T, dtype=torch.int64, device=dev)
+        outcome = torch.zeros(W, dtype=torch.int64, device=dev)  # 0 horizon, 1 fell, 2 stuck
+        zero64 = torch.zeros((), dtype=torch.float64, device=dev)
+        for k in range(T):
+            actions, contact_prob = controller.act(env)
+            env.step(actions, contact_prob=contact_prob)
+            done = env.done != 0
+            live = active & ~done
+            stance = swing == 0
+            kept = stance & (attached != 0) & (force > 0.0)
+            n_stance += torch.where(active, stance.sum(1), 0)
+            n_kept += torch.where(active, kept.sum(1), 0)
+            vel = torch.cat((lin[:, :2], ang[:, 2:3]), dim=1)
+            err2 = ((vel - command) ** 2).sum(1).to(torch.float64)
+            sq_sum += torch.where(live, err2, zero64)
+            n_vel += live.to(torch.int64)
+            fails[k] = torch.where(live, (failed - failed_prev).clamp(min=0).sum(1), 0)
+            failed_prev.copy_(failed)
+            ended = active & done
+            end_step = torch.where(ended, k + 1, end_step)
+            outcome = torch.where(ended & (env.fell != 0), 1, outcome)
+            outcome = torch.where(ended & (env.stuck != 0), 2, outcome)
+            active &= ~done
+            if (k + 1) % STOP_CHECK_EVERY == 0 and not bool(active.any()):
+                break
+        host = {name: v.cpu().numpy() for name, v in (
+            ("sq", sq_sum), ("nv", n_vel), ("ns", n_stance), ("nk", n_kept), ("fails", fails),
+            ("end", end_step), ("out", outcome), ("place", placement))}  # fmt: skip
+    logs = []
+    names = {0: None, 1: "fell", 2: "stuck"}
+    for w in range(min(take, W)):
+        times = [0.0] * int(host["place"][w])
+        for k in host["fails"][:, w].nonzero()[0]:
+            times += [(int(k) + 1) * dt] * int(host["fails"][k, w])
+        logs.append(
+            EpisodeLog(
+                length_s=float(host["end"][w]) * dt,
+                horizon_s=horizon,
+                termination=names[int(host["out"][w])],
+                vel_sq_sum=float(host["sq"][w]),
+                vel_samples=int(host["nv"][w]),
+                stance_samples=int(host["ns"][w]),
+                retained_samples=int(host["nk"][w]),
+                failure_times=tuple(times),
+            )
+        )
+    return logs
+
+
+def run_condition(env, controller: Controller, episodes: int) -> list[EpisodeLog]:
+    """``episodes`` logs from ``ceil(episodes / W)`` batches of the env's W worlds."""
+    logs: list[EpisodeLog] = []
+    while len(logs) < episodes:
+        logs += run_batch(env, controller, episodes - len(logs))
+    return logs
+
+
+# --------------------------------------------------------------------------- evaluate
+
+
+def evaluate(opts: EvalOptions, note: Callable[[str], None] | None = None) -> dict[str, Any]:
+    """Run every condition of ``opts`` and return the evaluation JSON document."""
+    from magwarp import __version__
+
+    note = note or (lambda msg: None)
+    validate(opts)
+    opts = dataclasses.replace(opts, patches=check_patches(opts.patches))
+    controller = make_controller(opts.controller, opts.policy)
+    conditions = [(th, p) for th in opts.theta_deg for p in opts.p_attach]
+    base = controller.base_env_config()
+    cfg = eval_env_config(base, opts, controller.standing, *conditions[0])
+    check_device(opts.device)
+    from magwarp.env import ClimbEnv
+
+    t0 = time.perf_counter()
+    env = ClimbEnv(cfg)
+    controller.bind(env)
+    note(f"env built in {time.perf_counter() - t0:.1f} s ({env.num_worlds} worlds, {env.device})")
+    horizon = env.max_episode_steps * env.control_dt
+    results = []
+    for theta, p in conditions:
+        t0 = time.perf_counter()
+        set_condition(env, theta, p)
+        logs = run_condition(env, controller, opts.episodes)
+        results.append(summarize(logs, p_attach=p, theta_deg=theta, horizon_s=horizon))
+        note(
+            f"theta {theta:g} deg, p_attach {p:g}: {opts.episodes} episodes in "
+            f"{time.perf_counter() - t0:.1f} s"
+        )
+    env_dict = to_dict(dataclasses.replace(env.cfg, theta_deg=None, p_attach=None))
+    config = {
+        "episodes": opts.episodes,
+        "horizon_s": horizon,
+        "worlds": env.num_worlds,
+        "batches": math.ceil(opts.episodes / env.num_worlds),
+        "device": str(env.device),
+        "p_attach": list(opts.p_attach),
+        "theta_deg": list(opts.theta_deg),
+        "patches": opts.patches,
+        "set": list(opts.overrides),
+        "standing_command": controller.standing,
+        "control_dt": env.control_dt,
+        **controller.describe(),
+        "magwarp_version": __version__,
+        "env": env_dict,
+    }
+    return {
+        "label": opts.label or controller.default_label,
+        "controller": controller.name,
+        "seed": int(opts.seed),
+        "config": config,
+        "results": results,
+    }
+
+
+__all__ = [
+    "PINNED_KEYS",
+    "Controller",
+    "EvalOptions",
+    "HoldController",
+    "NotAvailableError",
+    "PolicyController",
+    "check_patches",
+    "eval_env_config",
+    "evaluate",
+    "make_controller",
+    "parse_float_list",
+    "run_batch",
+    "run_condition",
+    "set_condition",
+    "validate",
+]

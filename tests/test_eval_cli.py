@@ -1,0 +1,170 @@
+"""`magwarp eval` end to end on the CPU: hold on the wall, the JSON contract, bad input.
+
+The hold runs use 4 episodes on 4 worlds with a 1.5 s horizon; one module fixture runs
+them once (p_attach 1.0 and 0.0 in one call, one env) for all the checks.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+from magwarp.cli import app as app_mod
+from magwarp.cli import commands_eval
+
+from magwarp.config import to_dict
+from magwarp.errors import MagwarpError
+from magwarp.evaluation.report import RESULT_KEYS, TOP_KEYS, check_schema
+from magwarp.evaluation.runner import EvalOptions, make_controller, validate
+
+HORIZON = 1.5
+
+
+def _main(args: list[str]) -> None:
+    if not any(c.name == "eval" for c in app_mod.app.registered_commands):
+        commands_eval.register(app_mod.app)
+    app_mod.main(args)
+
+
+def _strict_loads(text: str):
+    def bad(name):
+        raise ValueError(f"non-strict JSON constant {name}")
+
+    return json.loads(text, parse_constant=bad)
+
+
+@pytest.fixture(scope="module")
+def hold_run(tmp_path_factory):
+    out = tmp_path_factory.mktemp("eval")
+    _main([
+        "eval", "--controller", "hold", "--episodes", "4", "--worlds", "4",
+        "--horizon", str(HORIZON), "--p-attach", "1.0,0.0", "--theta", "90", "--seed", "3",
+        "--json", str(out / "hold.json"), "--markdown", str(out / "hold.md"),
+    ])  # fmt: skip
+    text = (out / "hold.json").read_text()
+    return _strict_loads(text), (out / "hold.md").read_text()
+
+
+def test_hold_on_the_wall_keeps_every_episode_at_p1_and_loses_every_one_at_p0(hold_run):
+    doc, _ = hold_run
+    kept, lost = doc["results"]
+    assert (kept["p_attach"], lost["p_attach"]) == (1.0, 0.0)
+    assert kept["episodes"] == lost["episodes"] == 4
+    assert kept["early_termination_rate"] == 0.0
+    assert kept["terminations"] == {"fell": 0, "stuck": 0}
+    assert kept["avg_walking_time"] == {"mean": pytest.approx(HORIZON), "std": pytest.approx(0)}
+    assert kept["adhesion_failures"] == 0
+    assert kept["retention"]["mean"] == pytest.approx(1.0)
+    assert all(v == {"mean": None, "std": None, "n": 0} for v in kept["recovery_rate"].values())
+    assert lost["early_termination_rate"] == 1.0
+    assert lost["terminations"] == {"fell": 4, "stuck": 0}
+    assert lost["avg_walking_time"]["mean"] < 0.5
+    assert lost["retention"]["mean"] == 0.0
+    # every foot fails its placement draw at t = 0 and the robot falls within 1.2 s
+    assert lost["adhesion_failures"] == 16
+    assert lost["recovery_rate"]["1.2"] == {"mean": 0.0, "std": 0.0, "n": 4}
+    # T_hor - dT < 0: no failure is counted at 2.4 or 3.6 s
+    assert lost["recovery_rate"]["2.4"]["mean"] is None
+    assert lost["recovery_rate"]["3.6"]["n"] == 0
+
+
+def test_json_schema_and_config(hold_run):
+    doc, _ = hold_run
+    check_schema(doc)
+    assert tuple(doc) == TOP_KEYS
+    assert all(tuple(r) == RESULT_KEYS for r in doc["results"])
+    assert (doc["label"], doc["controller"], doc["seed"]) == ("hold", "hold", 3)
+    cfg = doc["config"]
+    assert cfg["episodes"] == 4 and cfg["worlds"] == 4 and cfg["batches"] == 1
+    assert cfg["env"]["adhesion"]["mode"] == "realistic"
+    assert cfg["env"]["commands"]["standing_fraction"] == 1.0  # hold: the standing command
+    assert cfg["env"]["sim"]["episode_length_s"] == HORIZON
+
+
+def test_markdown_output(hold_run):
+    _, md = hold_run
+    assert "**Results with p_attach = 1.0**" in md and "**Results with p_attach = 0.0**" in md
+    assert "| hold | " in md and "Recovery ΔT=1.2s (%)" in md
+
+
+@pytest.mark.parametrize(
+    "args, needle",
+    [
+        (["--controller", "hold", "--p-attach", "1.5"], "outside [0, 1]"),
+        (["--controller", "hold", "--p-attach", "-0.1,1"], "outside [0, 1]"),
+        (["--controller", "hold", "--p-attach", "high"], "not a number"),
+        (["--controller", "hold", "--theta", "200"], "outside [0, 180]"),
+        (["--controller", "hold", "--patches", "0:0:1"], "x0:y0:x1:y1"),
+        (["--controller", "hold", "--patches", "0:0:a:1"], "expected numbers"),
+        (["--controller", "hold", "--patches", "0:0:0:1"], "zero area"),
+        (["--controller", "dance"], "unknown controller"),
+        (["--controller", "mpc"], "not available yet"),
+        (["--policy", "model.onnx"], "not available yet"),
+        (["--policy", "pretrained"], "not available yet"),
+        (["--policy", "missing.pt"], "checkpoint not found"),
+        ([], "nothing to evaluate"),
+        (["--controller", "hold", "--policy", "a.pt"], "not both"),
+        (["--controller", "hold", "--set", "p_attach=0.5"], "--p-attach"),
+        (["--controller", "hold", "--set", "adhesion.mode=ideal"], "realistic"),
+        (["--controller", "hold", "--set", "no.such=1"], "unknown config key"),
+        (["--controller", "hold", "--episodes", "0"], "--episodes"),
+        (["--controller", "hold", "--horizon", "1.013"], "control steps"),
+        (["--controller", "hold", "--device", "tpu"], "unknown device"),
+    ],
+)
+def test_bad_input_is_one_line_with_exit_2(args, needle, capsys):
+    with pytest.raises(SystemExit) as exc:
+        _main(["eval", "--episodes", "1", "--horizon", "0.1", *args])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    err = [line for line in err if "CUDA" not in line]  # Warp's own start-up warning
+    assert len(err) == 1 and err[0].startswith("magwarp: error:"), err
+    assert needle in err[0]
+
+
+def test_option_checks_without_the_env():
+    validate(EvalOptions(controller="hold"))
+    with pytest.raises(MagwarpError, match="--worlds"):
+        validate(EvalOptions(worlds=0))
+    assert EvalOptions(episodes=100).num_worlds == 64
+    assert EvalOptions(episodes=10).num_worlds == 10
+    assert make_controller("hold", None).standing
+
+
+def _toy_checkpoint(path: Path) -> Path:
+    """A real learner checkpoint with the env's dimensions, from an untrained runner."""
+    from magwarp.kernels.reference.observations import observation_layout
+
+    from magwarp.env import PRIVILEGED_SIZE
+    from magwarp.rl import OnPolicyRunner, PPOConfig, ToyVecEnv, save_checkpoint
+    from magwarp.train import TrainConfig
+
+    cfg = TrainConfig()
+    layout = observation_layout(cfg.env.observations.history, cfg.env.observations.filter_alpha)
+    env = ToyVecEnv(
+        num_worlds=2, obs_dim=layout.proprio_size, privileged_dim=PRIVILEGED_SIZE,
+        estimator_offset=layout.estimator_offset,
+    )  # fmt: skip
+    small = PPOConfig(actor_hidden=(32,), critic_hidden=(32,), estimator_hidden=(32,))
+    runner = OnPolicyRunner(env, small, seed=0)
+    saved = {"preset": "smoke", "ablation": "full", "config": to_dict(cfg)}
+    extra = {"obs_layout_hash": layout.hash(), "config": json.dumps(saved, default=str)}
+    return save_checkpoint(path, runner, extra)
+
+
+def test_policy_checkpoint_runs_through_the_same_command(tmp_path):
+    ckpt = _toy_checkpoint(tmp_path / "toy.pt")
+    out = tmp_path / "policy.json"
+    _main([
+        "eval", "--policy", str(ckpt), "--episodes", "2", "--horizon", "0.2",
+        "--p-attach", "0.85", "--json", str(out),
+    ])  # fmt: skip
+    doc = _strict_loads(out.read_text())
+    check_schema(doc)
+    assert (doc["controller"], doc["label"]) == ("policy", "full")
+    assert doc["config"]["policy"] == str(ckpt) and doc["config"]["worlds"] == 2
+    assert doc["config"]["env"]["commands"]["standing_fraction"] == 0.0
+    (r,) = doc["results"]
+    assert r["episodes"] == 2 and r["p_attach"] == 0.85
+    assert 0.0 < r["avg_walking_time"]["mean"] <= 0.2 + 1e-9
