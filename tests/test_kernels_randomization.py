@@ -56,12 +56,8 @@ def test_kernel_vs_twin_and_ranges(rng):
     r = R.RandomizationRanges(noise_scale=(0.5, 1.5))
     got, ref = _run(u, mask, r)
     for f in FIELDS:
-        if f == "delay_steps":
-            # float32 rounding (FMA on CUDA) may move a draw that sits on a half step
-            diff = np.abs(got[f] - ref.delay_steps)
-            assert diff.max() <= 1 and (diff > 0).mean() < 0.01, f
-            continue
-        np.testing.assert_allclose(got[f], getattr(ref, f), rtol=2e-6, atol=1e-9, err_msg=f)
+        # atol: float32 cancellation in lo + (hi - lo) u near 0 (ori_bias), FMA on CUDA
+        np.testing.assert_allclose(got[f], getattr(ref, f), rtol=2e-6, atol=1e-8, err_msg=f)
     m = mask != 0
     for f, rng_ in (("kp", r.kp_scale), ("kd", r.kd_scale), ("friction", r.friction),
                     ("noise_scale", r.noise_scale), ("ankle_kp", r.ankle_kp),
