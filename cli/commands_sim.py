@@ -32,10 +32,15 @@ def version() -> None:
 def config(
     markdown: Annotated[bool, typer.Option(help="Print the table as markdown.")] = False,
 ) -> None:
-    """Print every config key, its type, default and meaning (the `--set` keys)."""
-    from magwarp.config import EnvConfig, describe
+    """Print every config key, its default and meaning (the `--set` keys).
 
-    rows = describe(EnvConfig)
+    `magwarp train --set` takes these keys as printed; `rollout` and `eval` configure only
+    the env, so they take the `env.` keys without that prefix (e.g. `sim.physics_dt=0.002`).
+    """
+    from magwarp.config import describe
+    from magwarp.train import TrainConfig
+
+    rows = describe(TrainConfig)
     if markdown:
         typer.echo("| key | type | default | meaning |\n|---|---|---|---|")
         for key, tname, default, doc in rows:

@@ -15,7 +15,6 @@ written at resets, outside the graph, followed by ``notify_model_changed``.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 
 import newton
 import numpy as np
@@ -110,6 +109,9 @@ def adhesion_config(cfg: EnvConfig) -> ref_adh.AdhesionConfig:
 
 def resolve_device(name: str) -> str:
     """Check that a device exists here; ``cuda`` means the first CUDA device."""
+    if name.startswith("cuda") and not torch.cuda.is_available():
+        # checked before Warp starts, so the error is the only line printed
+        raise DeviceError(f"device {name!r} requested but no CUDA GPU is available here")
     wp.init()
     if name.startswith("cuda"):
         if not wp.is_cuda_available():
@@ -120,7 +122,6 @@ def resolve_device(name: str) -> str:
     return "cpu"
 
 
-@dataclass
 class StepBuffers:
     """Per-world Warp arrays the step reads and writes (allocated once)."""
 
@@ -381,7 +382,7 @@ class ClimbEnv:
         with wp.ScopedDevice(self.device):
             self._reset_worlds()
             self._apply_model_randomization()
-            self._observe(first=True)
+            self._observe()
         return self.obs
 
     def _reset_worlds(self) -> None:
@@ -517,7 +518,7 @@ class ClimbEnv:
         )  # fmt: skip
         wp.copy(b.reset_mask, b.done)
         self._reset_worlds()
-        self._observe(first=False)
+        self._observe()
 
     def _measure(self) -> None:
         b, _rl = self.buf, self.rl
@@ -529,7 +530,7 @@ class ClimbEnv:
         )  # fmt: skip
         wp.copy(b.qd_prev, b.meas["qd"])
 
-    def _observe(self, first: bool) -> None:
+    def _observe(self) -> None:
         """Observation of the current state; worlds in ``first_step`` start their filter."""
         b = self.buf
         # Reset worlds moved: measure again so the observation, the privileged state and
