@@ -172,6 +172,7 @@ class StepBuffers:
         self.rng = z(W, wp.uint32)
         self.u_adhesion = z((W, 4))
         self.u_noise = z((W, max(layout.n_noise, 1)))
+        # columns: domain randomization, then 4 for the command, then 1 for the heading
         self.u_reset = z((W, DOMAIN_UNIFORMS + 5))
         # episode parameters (domain randomization)
         self.kp, self.kd = z(W), z(W)
@@ -257,6 +258,10 @@ class ClimbEnv:
             raise ConfigError(f"num_worlds must be >= 1, got {cfg.num_worlds}")
         if not 0.0 < cfg.sim.physics_dt <= 0.0025 + 1e-12:
             raise ConfigError("sim.physics_dt must be in (0, 2.5 ms]")
+        if cfg.sim.graph and cfg.sim.decimation % 2:
+            # the two Newton states swap every physics step: a captured graph must end on
+            # the buffers it started from
+            raise ConfigError("sim.decimation must be even when sim.graph is on")
         if cfg.sim.decimation < 1:
             raise ConfigError("sim.decimation must be >= 1")
         if cfg.p_attach is not None and not 0.0 <= cfg.p_attach <= 1.0:
@@ -392,7 +397,7 @@ class ClimbEnv:
         kst.reset_joint_state(
             b.reset_mask, self._template_q, rl.coords_per_world, rl.dofs_per_world,
             self.rl.nominal_height, self.cfg.sim.reset_yaw_range,
-            b.u_reset, self.state_0.joint_q, self.state_0.joint_qd, b.qd_prev, b.fk_mask,
+            b.u_reset[:, DOMAIN_UNIFORMS + 4 :], self.state_0.joint_q, self.state_0.joint_qd, b.qd_prev, b.fk_mask,
         )  # fmt: skip
         newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0,
                        mask=b.fk_mask)  # fmt: skip
