@@ -394,10 +394,11 @@ class ClimbEnv:
         """Reset the worlds flagged in ``reset_mask`` (capturable: no host work)."""
         b, rl = self.buf, self.rl
         krng.uniform_fill(b.rng, b.u_reset)
+        u_heading = b.u_reset[:, DOMAIN_UNIFORMS + 4 :]
         kst.reset_joint_state(
             b.reset_mask, self._template_q, rl.coords_per_world, rl.dofs_per_world,
-            self.rl.nominal_height, self.cfg.sim.reset_yaw_range,
-            b.u_reset[:, DOMAIN_UNIFORMS + 4 :], self.state_0.joint_q, self.state_0.joint_qd, b.qd_prev, b.fk_mask,
+            self.rl.nominal_height, self.cfg.sim.reset_yaw_range, u_heading,
+            self.state_0.joint_q, self.state_0.joint_qd, b.qd_prev, b.fk_mask,
         )  # fmt: skip
         newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0,
                        mask=b.fk_mask)  # fmt: skip
