@@ -33,11 +33,12 @@ def _root() -> None:
 
 
 def _register() -> None:
-    from magwarp.cli import commands_eval, commands_sim, commands_train
+    from magwarp.cli import commands_eval, commands_report, commands_sim, commands_train
 
     commands_sim.register(app)
     commands_train.register(app)
     commands_eval.register(app)
+    commands_report.register(app)
 
 
 def main(argv: list[str] | None = None) -> None:

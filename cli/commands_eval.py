@@ -67,6 +67,14 @@ def evaluate(
         Path | None,
         typer.Option(metavar="PATH", help="Write a markdown table in the layout of Table I."),
     ] = None,
+    trace: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="PATH",
+            help="Write per-leg traces (magnet command, contact, EPM state) of the first "
+            "episode of world 0 of the first condition: CSV, or .npz if PATH ends in .npz.",
+        ),
+    ] = None,
 ) -> None:
     """Evaluate a controller: velocity RMSE, early termination, walking time, retention and
     recovery rate (dT = 1.2, 2.4, 3.6 s) over N episodes, with the realistic adhesion model.
@@ -82,6 +90,7 @@ def evaluate(
         theta_deg=parse_float_list(theta, "--theta", 0.0, 180.0),
         patches=patches, device=device, worlds=worlds, seed=seed,
         overrides=tuple(set_ or ()), label=label, controller=controller, policy=policy,
+        trace=None if trace is None else str(trace),
     )  # fmt: skip
     err = Console(stderr=True, highlight=False)
     doc = evaluate(opts, note=lambda msg: err.print(f"magwarp: {msg}", soft_wrap=True))

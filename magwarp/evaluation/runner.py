@@ -80,6 +80,8 @@ class EvalOptions:
     label: str | None = None
     controller: str | None = None
     policy: str | None = None
+    trace: str | None = None
+    """Path of the per-leg trace of world 0's first episode of the first condition."""
 
     @property
     def num_worlds(self) -> int:
@@ -355,8 +357,13 @@ def set_condition(env, theta_deg: float, p_attach: float) -> None:
 # --------------------------------------------------------------------------- episodes
 
 
-def run_batch(env, controller: Controller, take: int) -> list[EpisodeLog]:
-    """Reset every world, run until each world's first episode ended; logs of worlds < take."""
+def run_batch(env, controller: Controller, take: int, trace=None) -> list[EpisodeLog]:
+    """Reset every world, run until each world's first episode ended; logs of worlds < take.
+
+    ``trace``: a :class:`magwarp.evaluation.trace.TraceRecorder` that records its world's
+    signals each step; its :class:`Trace` of that world's first episode is then in
+    ``trace.result``.
+    """
     import torch
     import warp as wp
 
@@ -385,6 +392,8 @@ def run_batch(env, controller: Controller, take: int) -> list[EpisodeLog]:
         for k in range(T):
             actions, contact_prob = controller.act(env)
             env.step(actions, contact_prob=contact_prob)
+            if trace is not None:
+                trace.record(k, contact_prob)
             done = env.done != 0
             live = active & ~done
             stance = swing == 0
@@ -409,6 +418,9 @@ def run_batch(env, controller: Controller, take: int) -> list[EpisodeLog]:
             ("end", end_step), ("out", outcome), ("place", placement))}  # fmt: skip
     logs = []
     names = {0: None, 1: "fell", 2: "stuck"}
+    if trace is not None:
+        w = trace.world
+        trace.result = trace.finish(int(host["end"][w]), names[int(host["out"][w])])
     for w in range(min(take, W)):
         times = [0.0] * int(host["place"][w])
         for k in host["fails"][:, w].nonzero()[0]:
@@ -428,11 +440,12 @@ def run_batch(env, controller: Controller, take: int) -> list[EpisodeLog]:
     return logs
 
 
-def run_condition(env, controller: Controller, episodes: int) -> list[EpisodeLog]:
-    """``episodes`` logs from ``ceil(episodes / W)`` batches of the env's W worlds."""
+def run_condition(env, controller: Controller, episodes: int, trace=None) -> list[EpisodeLog]:
+    """``episodes`` logs from ``ceil(episodes / W)`` batches of the env's W worlds
+    (``trace`` records in the first batch only)."""
     logs: list[EpisodeLog] = []
     while len(logs) < episodes:
-        logs += run_batch(env, controller, episodes - len(logs))
+        logs += run_batch(env, controller, episodes - len(logs), trace if not logs else None)
     return logs
 
 
@@ -459,10 +472,20 @@ def evaluate(opts: EvalOptions, note: Callable[[str], None] | None = None) -> di
     note(f"env built in {time.perf_counter() - t0:.1f} s ({env.num_worlds} worlds, {env.device})")
     horizon = env.max_episode_steps * env.control_dt
     results = []
-    for theta, p in conditions:
+    for i, (theta, p) in enumerate(conditions):
         t0 = time.perf_counter()
         set_condition(env, theta, p)
-        logs = run_condition(env, controller, opts.episodes)
+        recorder = None
+        if opts.trace is not None and i == 0:
+            from magwarp.evaluation.trace import TraceRecorder
+
+            recorder = TraceRecorder(env, controller.name, theta, p)
+        logs = run_condition(env, controller, opts.episodes, recorder)
+        if recorder is not None:
+            from magwarp.evaluation.trace import write_trace
+
+            note(f"wrote trace {write_trace(recorder.result, opts.trace)} "
+                 f"({len(recorder.result)} steps of world 0)")  # fmt: skip
         results.append(summarize(logs, p_attach=p, theta_deg=theta, horizon_s=horizon))
         note(
             f"theta {theta:g} deg, p_attach {p:g}: {opts.episodes} episodes in "
