@@ -33,12 +33,19 @@ def _root() -> None:
 
 
 def _register() -> None:
-    from magwarp.cli import commands_eval, commands_report, commands_sim, commands_train
+    from magwarp.cli import (
+        commands_bench,
+        commands_eval,
+        commands_report,
+        commands_sim,
+        commands_train,
+    )
 
     commands_sim.register(app)
     commands_train.register(app)
     commands_eval.register(app)
     commands_report.register(app)
+    commands_bench.register(app)
 
 
 def main(argv: list[str] | None = None) -> None:

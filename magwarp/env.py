@@ -42,7 +42,7 @@ from magwarp.kernels.reference.curriculum import (
 from magwarp.kernels.reference.observations import observation_layout
 from magwarp.kernels.reference.randomization import DOMAIN_UNIFORMS, RandomizationRanges
 from magwarp.kernels.reference.rewards import REWARD_TERMS, RewardParams
-from magwarp.kernels.reference.termination import TerminationParams
+from magwarp.kernels.reference.termination import CAUSE_NON_FINITE, TerminationParams
 from magwarp.robot import RobotLayout, build_scene, load_params, make_solver
 
 NUM_ACTIONS = 16
@@ -168,6 +168,7 @@ class StepBuffers:
         self.reset_mask = z(W, wp.int32)
         self.first_step = z(W, wp.int32)
         self.fk_mask = z(W, wp.bool)
+        self.solver_reset_mask = z(W + 1, wp.bool)  # Newton's mask has a global-world entry
         # randomness: one RNG stream per world
         self.rng = z(W, wp.uint32)
         self.u_adhesion = z((W, 4))
@@ -412,6 +413,11 @@ class ClimbEnv:
         )  # fmt: skip
         _reset_episode(b, self._nominal_q)
         wp.copy(b.first_step, b.reset_mask)
+        # Clear MuJoCo's per-world solver memory (acceleration warm start, applied forces):
+        # after a divergence it is NaN and would poison the reset world's next step.
+        wp.launch(_solver_mask, dim=self.num_worlds, inputs=[b.reset_mask],
+                  outputs=[b.solver_reset_mask])  # fmt: skip
+        self.solver.reset(self.state_0, world_mask=b.solver_reset_mask, flags=0)
 
     def _apply_model_randomization(self) -> None:
         """Write per-world gains and friction into the model (outside any graph)."""
@@ -522,6 +528,9 @@ class ClimbEnv:
             b.all_attached_time, self.control_dt, b.ep_time, self._horizon,
             b.fell, b.stuck, b.time_out, b.done, b.cause, self.termination_params,
         )  # fmt: skip
+        # a world that went non-finite earns nothing for that step (NaN would reach PPO)
+        wp.launch(_zero_non_finite_reward, dim=self.num_worlds, inputs=[b.cause],
+                  outputs=[b.reward, b.factor, b.terms])  # fmt: skip
         wp.copy(b.reset_mask, b.done)
         self._reset_worlds()
         self._observe()
@@ -575,6 +584,30 @@ class ClimbEnv:
 def _advance_time(control_dt: float, ep_time: wp.array[wp.float32]):
     w = wp.tid()
     ep_time[w] = ep_time[w] + control_dt
+
+
+_CAUSE_NON_FINITE = wp.constant(CAUSE_NON_FINITE)
+
+
+@wp.kernel
+def _solver_mask(reset: wp.array[wp.int32], mask: wp.array[wp.bool]):
+    w = wp.tid()
+    mask[w] = reset[w] != 0
+
+
+@wp.kernel
+def _zero_non_finite_reward(
+    cause: wp.array[wp.int32],
+    reward: wp.array[wp.float32],
+    factor: wp.array[wp.float32],
+    terms: wp.array2d[wp.float32],
+):
+    w = wp.tid()
+    if cause[w] == _CAUSE_NON_FINITE:
+        reward[w] = 0.0
+        factor[w] = 0.0
+        for k in range(terms.shape[1]):
+            terms[w, k] = 0.0
 
 
 @wp.kernel
