@@ -96,6 +96,9 @@ class RandomizationSettings:
     ankle_kp: tuple[float, float] = (0.04, 0.06)
     ankle_kd: tuple[float, float] = (0.0005, 0.0015)
     ori_bias: float = 0.05
+    notify_every_step: bool = False
+    """Hand re-drawn gains/friction to the solver after every step (a host sync on CUDA);
+    False: at reset() and at every set_iteration() (once per training iteration)."""
 
 
 @dataclass(frozen=True)

@@ -364,6 +364,8 @@ class ClimbEnv:
             if self.cfg.theta_deg is not None
             else float(theta_schedule(int(iteration), s))
         )
+        if self.cfg.randomization.enabled:
+            self.apply_model_randomization()
         if self._theta_applied is None or abs(theta - self._theta_applied) > 1e-7:
             kcur.gravity_from_theta(b.theta, self.model.gravity)
             self.solver.notify_model_changed(newton.ModelFlags.MODEL_PROPERTIES)
@@ -387,7 +389,7 @@ class ClimbEnv:
         self.buf.reset_mask.fill_(1)
         with wp.ScopedDevice(self.device):
             self._reset_worlds()
-            self._apply_model_randomization()
+            self.apply_model_randomization()
             self._observe()
         return self.obs
 
@@ -412,6 +414,7 @@ class ClimbEnv:
             b.noise_scale, b.delay_steps, b.ankle_kp, b.ankle_kd, b.ori_bias,
         )  # fmt: skip
         _reset_episode(b, self._nominal_q)
+        self._write_model_params()
         wp.copy(b.first_step, b.reset_mask)
         # Clear MuJoCo's per-world solver memory (acceleration warm start, applied forces):
         # after a divergence it is NaN and would poison the reset world's next step.
@@ -419,8 +422,8 @@ class ClimbEnv:
                   outputs=[b.solver_reset_mask])  # fmt: skip
         self.solver.reset(self.state_0, world_mask=b.solver_reset_mask, flags=0)
 
-    def _apply_model_randomization(self) -> None:
-        """Write per-world gains and friction into the model (outside any graph)."""
+    def _write_model_params(self) -> None:
+        """Write the reset worlds' gains and friction into the model arrays (capturable)."""
         b, act = self.buf, self.robot.actuator
         wp.launch(
             _write_model_params,
@@ -431,6 +434,16 @@ class ClimbEnv:
                      self.model.joint_stiffness, self.model.joint_damping,
                      self.model.shape_material_mu],
         )  # fmt: skip
+
+    def apply_model_randomization(self) -> None:
+        """Hand the model's per-world gains and friction to the solver.
+
+        ``notify_model_changed`` reads back to the host, so it runs outside the step: at
+        ``reset()``, at every ``set_iteration()`` (once per training iteration) and, with
+        ``randomization.notify_every_step``, after every step. Between two notifications a
+        world that reset keeps its previous episode's PD/ankle gains and friction in the
+        solver (at most one rollout, 24 steps = 0.48 s, in training).
+        """
         self.solver.notify_model_changed(
             newton.ModelFlags.JOINT_DOF_FORCE_PROPERTIES | newton.ModelFlags.SHAPE_PROPERTIES
         )
@@ -477,8 +490,8 @@ class ClimbEnv:
                 wp.capture_launch(graph)
             else:
                 self._step_body(use_geometric, use_ff)
-            if self.cfg.randomization.enabled:
-                self._apply_model_randomization()
+            if self.cfg.randomization.enabled and self.cfg.randomization.notify_every_step:
+                self.apply_model_randomization()
         extras = {"time_out": self.time_out, "terms": self.terms, "factor": self.factor,
                   "fell": self.fell, "stuck": self.stuck, "cause": self.cause}  # fmt: skip
         return self.obs, self.reward, self.done, extras
