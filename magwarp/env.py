@@ -202,6 +202,8 @@ class ClimbEnv:
 
     num_actions = NUM_ACTIONS
     term_names = REWARD_TERMS
+    scalar_term_names = ("factor",)
+    """Per-world extras the learner logs next to the reward terms."""
 
     def __init__(self, cfg: EnvConfig | None = None, *, iteration: int = 0):
         cfg = cfg or EnvConfig()

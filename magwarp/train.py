@@ -583,33 +583,6 @@ class Progress:
             self._bar.stop()
 
 
-class _LoggedEnv:
-    """The env as the runner sees it, with the reward's multiplicative factor as one more
-    logged term (copied into a preallocated tensor: no host work in the step)."""
-
-    def __init__(self, env):
-        import torch
-
-        self._env = env
-        self.term_names = (*env.term_names, "factor")
-        self._terms = torch.zeros(env.num_worlds, len(self.term_names), device=env.terms.device)
-
-    def __getattr__(self, name: str):
-        return getattr(self._env, name)
-
-    def step(self, actions, contact_prob=None):
-        obs, reward, done, extras = self._env.step(actions, contact_prob=contact_prob)
-        self._terms[:, :-1].copy_(extras["terms"])
-        self._terms[:, -1].copy_(extras["factor"])
-        return obs, reward, done, {**extras, "terms": self._terms}
-
-    def reset(self):
-        return self._env.reset()
-
-    def set_iteration(self, iteration: int) -> None:
-        self._env.set_iteration(iteration)
-
-
 # --------------------------------------------------------------------------- run
 
 
@@ -664,7 +637,7 @@ def build_session(cfg: TrainConfig, preset: str, ckpt: dict[str, Any] | None = N
     from magwarp.env import ClimbEnv
 
     env = ClimbEnv(cfg.env, iteration=start)
-    runner = OnPolicyRunner(_LoggedEnv(env), cfg.ppo.to_ppo_config(), seed=cfg.run.seed)
+    runner = OnPolicyRunner(env, cfg.ppo.to_ppo_config(), seed=cfg.run.seed)
     if ckpt is not None:
         check_layout_hash(ckpt, env.layout.hash())
         restore(runner, ckpt)

@@ -28,3 +28,14 @@ def rng():
     import numpy as np
 
     return np.random.default_rng(1234)
+
+
+@pytest.fixture
+def torch_one_thread():
+    """Run torch on one thread (bit-reproducible learner tests on the 2-core CI box)."""
+    import torch
+
+    n = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(n)

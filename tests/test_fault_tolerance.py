@@ -126,7 +126,7 @@ class _NaNInjector:
 
     def step(self, actions, contact_prob=None):
         if self._n % self._period == 3:
-            inject_nan(self._env._env)
+            inject_nan(self._env)
         self._n += 1
         return self._env.step(actions, contact_prob=contact_prob)
 

@@ -32,12 +32,7 @@ EXTRA = {
 }
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 def _runner(seed: int = 0, obs_dim: int = 6) -> OnPolicyRunner:

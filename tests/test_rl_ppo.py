@@ -26,12 +26,7 @@ from magwarp.rl.protocol import CAUSE_NAMES
 SMALL = dict(actor_hidden=(64, 64), critic_hidden=(64, 64), estimator_hidden=(64,))
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("torch_one_thread")
 
 
 def _mean_action_error(runner: OnPolicyRunner, env: ToyVecEnv, obs: torch.Tensor) -> float:

@@ -82,7 +82,10 @@ class OnPolicyRunner:
             cfg.num_steps_per_env, W, self.policy.actor_obs_dim, priv_dim, self.num_actions,
             device=self.device,
         )  # fmt: skip
-        self.term_names: tuple[str, ...] = tuple(getattr(env, "term_names", ()) or ())
+        # reward terms (extras["terms"] columns) and per-world scalars logged as terms too
+        self._env_terms: tuple[str, ...] = tuple(getattr(env, "term_names", ()) or ())
+        self._scalar_terms: tuple[str, ...] = tuple(getattr(env, "scalar_term_names", ()) or ())
+        self.term_names: tuple[str, ...] = self._env_terms + self._scalar_terms
         self.cause_names: tuple[str, ...] = tuple(getattr(env, "cause_names", CAUSE_NAMES))
         z = lambda *s: torch.zeros(*s, device=self.device)  # noqa: E731
         self._ep_return = z(W)
@@ -149,7 +152,10 @@ class OnPolicyRunner:
                 idx = cause.to(torch.long).clamp(0, len(self.cause_names) - 1)
                 self._cause_count.index_add_(0, idx, d)
             if has_terms and "terms" in extras:
-                self._term_sum.add_(extras["terms"].sum(0))
+                n = len(self._env_terms)
+                self._term_sum[:n].add_(extras["terms"].sum(0))
+                for i, name in enumerate(self._scalar_terms):
+                    self._term_sum[n + i].add_(extras[name].sum())
         last_values = pol.value(obs, env.privileged)
         st.compute_returns(
             last_values, cfg.gamma, cfg.lam,
