@@ -33,6 +33,10 @@ def bench(
         list[str] | None,
         typer.Option("--set", metavar="KEY=VALUE", help="Override an env config field."),
     ] = None,
+    explore: Annotated[
+        bool,
+        typer.Option(help="(c) samples the policy's Gaussian actions, the load of training."),
+    ] = False,
 ) -> None:
     """Time bare physics, the full env step and env step + policy inference.
 
@@ -80,7 +84,8 @@ def bench(
                 f"(step returned in {s['host_step_ms']:.2f} ms behind a {s['spin_ms']:.0f} ms spin)"
             )
 
-    doc = run_bench(device, counts, steps, warmup, theta, seed, tuple(set_ or ()), on_result=show)
+    doc = run_bench(device, counts, steps, warmup, theta, seed, tuple(set_ or ()), on_result=show,
+                    explore=explore)
     typer.echo(
         f"device {doc['device']} ({doc['card']}); rates are world-steps/s = control steps x "
         f"worlds, {doc['steps']} timed steps per loop, theta {theta:g} deg"

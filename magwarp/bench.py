@@ -255,8 +255,13 @@ def bench_worlds(
     theta_deg: float = 0.0,
     seed: int = 0,
     overrides: Sequence[str] = (),
+    explore: bool = False,
 ) -> BenchResult:
-    """Build one env of ``worlds`` worlds and time (a) physics, (b) env, (c) env + policy."""
+    """Build one env of ``worlds`` worlds and time (a) physics, (b) env, (c) env + policy.
+
+    ``explore``: (c) samples actions from the policy's Gaussian (the load of training
+    collection: flailing legs, magnets switching, falls and resets) instead of its mean.
+    """
     import torch
 
     from magwarp.config import CommandSettings, EnvConfig, apply_overrides
@@ -291,7 +296,11 @@ def bench_worlds(
 
     def policy_step() -> None:
         with torch.inference_mode():
-            act, contact = policy.act_inference(env.obs)
+            if explore:
+                out = policy.act(env.obs, env.privileged)
+                act, contact = out.actions, out.contact_prob
+            else:
+                act, contact = policy.act_inference(env.obs)
             env.step(act, contact_prob=contact)
 
     for _ in range(warmup):
@@ -326,6 +335,7 @@ def run_bench(
     seed: int = 0,
     overrides: Sequence[str] = (),
     on_result: Callable[[BenchResult], None] | None = None,
+    explore: bool = False,
 ) -> dict[str, Any]:
     """Benchmark every world count; the JSON document ``magwarp bench --json`` writes.
 
@@ -345,7 +355,7 @@ def run_bench(
         steps = 200 if dev.startswith("cuda") else 40
     results = []
     for n in worlds:
-        r = bench_worlds(n, dev, steps, warmup, theta_deg, seed, overrides)
+        r = bench_worlds(n, dev, steps, warmup, theta_deg, seed, overrides, explore)
         results.append(r)
         if on_result is not None:
             on_result(r)
@@ -353,6 +363,7 @@ def run_bench(
         "device": dev,
         "card": card_name(dev),
         "theta_deg": theta_deg,
+        "explore": explore,
         "steps": steps,
         "results": [_result_json(r) for r in results],
     }

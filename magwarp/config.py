@@ -36,6 +36,11 @@ class SimConfig:
     """Initial heading drawn uniformly in +-reset_yaw_range [rad] about the surface normal."""
     solver_iterations: int = 100
     solver_ls_iterations: int = 50
+    solver_tolerance: float = 1e-8
+    """MuJoCo solver tolerance: the solver stops once every world's cost improves less
+    (a larger value cuts iterations under magnet load; docs/performance.md)."""
+    solver_ls_tolerance: float = 0.01
+    """MuJoCo line-search tolerance."""
     njmax: int | None = None
     """MuJoCo constraint rows per world (None: assets/robot.toml [sim])."""
     nconmax: int | None = None

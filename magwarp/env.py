@@ -14,6 +14,7 @@ written at resets, outside the graph, followed by ``notify_model_changed``.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import newton
@@ -300,6 +301,8 @@ class ClimbEnv:
             impratio=sim.impratio,
             iterations=sim.solver_iterations,
             ls_iterations=sim.solver_ls_iterations,
+            tolerance=sim.solver_tolerance,
+            ls_tolerance=sim.solver_ls_tolerance,
         )  # fmt: skip
         self.state_0 = self.model.state()
         self.state_1 = self.model.state()
@@ -385,6 +388,32 @@ class ClimbEnv:
         return float(prob_attach_schedule(self.iteration, self.schedule))
 
     # ------------------------------------------------------------------ reset
+
+    def set_conditions(
+        self,
+        theta_deg: float | None = None,
+        p_attach: float | None = None,
+        seed: int | None = None,
+    ) -> None:
+        """Pin the surface inclination [deg] and Prob_attach (None: follow the curriculum)
+        and, with ``seed``, restart the env's random streams from it.
+
+        The evaluation runner uses this to move one built env between conditions, so that
+        every condition sees the same random streams; call :meth:`reset` afterwards.
+        """
+        if theta_deg is not None and not 0.0 <= float(theta_deg) <= 180.0:
+            raise ValueError(f"theta_deg must be in [0, 180], got {theta_deg}")
+        if p_attach is not None and not 0.0 <= float(p_attach) <= 1.0:
+            raise ValueError(f"p_attach must be in [0, 1], got {p_attach}")
+        self.cfg = dataclasses.replace(
+            self.cfg,
+            theta_deg=None if theta_deg is None else float(theta_deg),
+            p_attach=None if p_attach is None else float(p_attach),
+            seed=self.cfg.seed if seed is None else int(seed),
+        )
+        self.set_iteration(self.iteration)
+        if seed is not None:
+            krng.seed_rng(int(seed), self.buf.rng)
 
     def reset(self) -> torch.Tensor:
         """Reset every world; returns the observation tensor."""

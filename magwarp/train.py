@@ -194,22 +194,24 @@ def _paper() -> TrainConfig:
     )
 
 
-# ~0.9 s per iteration on one H100 (4096 x 24 steps at the measured 132 k env steps/s of
-# docs/performance.md, plus the update): 1500 iterations ~ 22 min.
-GPU_FLAT_END = 150
-GPU_THETA_RAMP = 750
-GPU_P_RAMP = 450
-GPU_HOLD = 150
+# Sized for ~20 minutes of one H100 (docs/training.md, "GPU training log"): 2048 worlds x
+# 24 steps = 49 152 samples per iteration, ~0.75 s per iteration on flat ground and
+# ~1.7 s once the magnets and the wall are on; 700 iterations in runs of a few minutes.
+GPU_WORLDS = 2048
+GPU_FLAT_END = 120
+GPU_THETA_RAMP = 330
+GPU_P_RAMP = 150
+GPU_HOLD = 100
 
 
 def _gpu() -> TrainConfig:
-    """Same shape, one GPU: flat 150, theta ramp 750, p ramp 450, hold 150 (1500 it)."""
+    """Same shape, one GPU: flat 120, theta ramp 330, p ramp 150, hold 100 (700 it)."""
     cur = scaled_curriculum(GPU_FLAT_END, GPU_THETA_RAMP, GPU_P_RAMP)
     total = cur.p_start + cur.p_ramp + GPU_HOLD
     return TrainConfig(
-        env=EnvConfig(num_worlds=4096, device="cuda", curriculum=cur),
+        env=EnvConfig(num_worlds=GPU_WORLDS, device="cuda", curriculum=cur),
         ppo=PPOSettings(num_steps_per_env=24),
-        run=RunSettings(iterations=total, checkpoint_every=100),
+        run=RunSettings(iterations=total, checkpoint_every=50),
     )
 
 

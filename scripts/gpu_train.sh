@@ -1,18 +1,28 @@
 #!/usr/bin/env bash
 # One bounded training call on a lent CUDA host (after the .gpuwheels chunks are installed).
-#   ITERS=N [RESUME=path.pt] [PRESET=gpu] [EXTRA="--set ..."] bash scripts/gpu_train.sh
-# Writes $OUT/run.tgz (config, metrics.csv, events, checkpoints) and $OUT/warpcache.tgz.
+#   NAME=full ITERS=N [PRESET=gpu] [EXTRA="--no-probabilistic ..."] [TRAIN_TIMEOUT=s] \
+#     bash scripts/gpu_train.sh
+# Resumes from .gpucache/run_$NAME.tgz when it is carried (the run folder of the previous
+# call), else starts fresh. Writes $OUT/run_$NAME.tgz (config, metrics.csv, events,
+# checkpoints/last.pt only), $OUT/train_$NAME.log and $OUT/warpcache.tgz.
 set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 export WARP_CACHE_PATH="${WARP_CACHE_PATH:-/tmp/warpcache}"
-OUT="${OUT:-/tmp/out}"; mkdir -p "$OUT" "$WARP_CACHE_PATH"
+OUT="${OUT:-/tmp/out}"; NAME="${NAME:-full}"; RUN="/tmp/run_$NAME"
+mkdir -p "$OUT" "$WARP_CACHE_PATH"
 [ -f .gpucache/warpcache.tgz ] && tar xzf .gpucache/warpcache.tgz -C "$WARP_CACHE_PATH"
 nvidia-smi --query-gpu=name --format=csv,noheader | tee "$OUT/gpu.txt"
-python -m pip install -q --no-deps --no-build-isolation --target /tmp/site . 2>&1 | grep -v "already exists" | tail -2
-args=(--preset "${PRESET:-gpu}" --device cuda --iterations "${ITERS:-20}" --out /tmp/run)
-[ -n "${RESUME:-}" ] && args+=(--resume "$RESUME")
+python -m pip install -q --upgrade --no-deps --no-build-isolation --target /tmp/site . 2>&1 \
+  | grep -v "already exists" | tail -2
+args=(--preset "${PRESET:-gpu}" --device cuda --iterations "${ITERS:-20}" --out "$RUN")
+if [ -f ".gpucache/run_$NAME.tgz" ]; then
+  rm -rf "$RUN"; tar xzf ".gpucache/run_$NAME.tgz" -C /tmp
+  args=(--resume "$RUN/checkpoints/last.pt" --iterations "${ITERS:-20}" --out "$RUN")
+fi
 # shellcheck disable=SC2086
-timeout -s INT -k 40 "${TRAIN_TIMEOUT:-420}" python -m magwarp.cli train "${args[@]}" ${EXTRA:-} 2>&1 | grep -v "^Module" | tail -40 | tee "$OUT/train.log"
-tar czf "$OUT/run.tgz" -C /tmp run 2>/dev/null
+timeout -s INT -k 40 "${TRAIN_TIMEOUT:-420}" python -m magwarp.cli train "${args[@]}" ${EXTRA:-} 2>&1 \
+  | grep -v "^Module\|linesearch\|warn_overflow" | tail -60 > "$OUT/train_$NAME.log"
+tail -5 "$OUT/train_$NAME.log"
+(cd /tmp && tar czf "$OUT/run_$NAME.tgz" --exclude='iter_*.pt' "run_$NAME")
 tar czf "$OUT/warpcache.tgz" -C "$WARP_CACHE_PATH" . 2>/dev/null
-MAGWARP_TEST_DEVICE=cuda:0 python -m pytest -q -p no:cacheprovider tests/test_kernels_randomization.py 2>&1 | tail -1 | tee -a "$OUT/train.log"
+ls -la "$OUT"

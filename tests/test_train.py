@@ -219,8 +219,8 @@ def test_presets_breakpoints():
     g = gpu.env.curriculum
     assert g.p_start == g.flat_end + g.theta_ramp
     assert g.p_start + g.p_ramp < gpu.run.iterations  # a hold at p_final
-    assert 1500 <= gpu.run.iterations <= 3000
-    assert gpu.env.num_worlds == 4096 and gpu.ppo.num_steps_per_env == 24
+    assert 500 <= gpu.run.iterations <= 1000  # ~20 min of one H100 (docs/training.md)
+    assert gpu.env.num_worlds == 2048 and gpu.ppo.num_steps_per_env == 24
     # kappa reaches the paper's value at the end of the theta ramp
     sp = CurriculumSchedule(kappa_start=paper.flat_end)
     sg = CurriculumSchedule(kappa_base=g.kappa_base, kappa_start=g.flat_end)

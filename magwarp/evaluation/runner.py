@@ -171,8 +171,9 @@ class Controller(Protocol):
 
     def describe(self) -> dict[str, Any]: ...
 
-    def act(self, env) -> tuple[Any, Any]:
-        """(actions (W, 16), contact_prob (W, 4) or None) for the env's current state."""
+    def act(self, env) -> tuple[Any, ...]:
+        """(actions (W, 16), contact_prob (W, 4) or None[, feedforward (W, 12) or None])
+        for the env's current state; feedforward joint torques [N m] are optional."""
         ...
 
 
@@ -280,18 +281,20 @@ def make_controller(controller: str | None, policy: str | None) -> Controller:
         raise ConfigError("nothing to evaluate: give --policy PATH.pt or --controller hold|mpc")
     if policy is not None:
         if policy == "pretrained":
-            raise NotAvailableError("--policy pretrained: no trained policy ships yet (not "
-                                    "available yet)")  # fmt: skip
+            from magwarp.pretrained import pretrained_checkpoint
+
+            return PolicyController(pretrained_checkpoint())
         if Path(policy).suffix.lower() == ".onnx":
-            raise NotAvailableError(
-                f"--policy {policy}: evaluating exported ONNX policies is not available yet "
-                "(use the .pt checkpoint)"
-            )
+            from magwarp.evaluation.onnx_controller import OnnxController
+
+            return OnnxController(Path(policy))
         return PolicyController(Path(policy))
     if controller == "hold":
         return HoldController()
     if controller == "mpc":
-        raise NotAvailableError("--controller mpc: the MPC baseline is not available yet")
+        from magwarp.control.mpc import MPCController
+
+        return MPCController()
     raise ConfigError(f"unknown controller {controller!r} (use hold or mpc, or --policy PATH)")
 
 
@@ -347,11 +350,8 @@ def set_condition(env, theta_deg: float, p_attach: float) -> None:
     Every condition therefore sees the same random streams (the same commands and draws
     as far as the trajectories agree), as if the env had been built for it.
     """
-    from magwarp.kernels import random as krng
-
-    env.cfg = dataclasses.replace(env.cfg, theta_deg=float(theta_deg), p_attach=float(p_attach))
+    env.set_conditions(theta_deg, p_attach, seed=env.cfg.seed)
     env.set_iteration(0)
-    krng.seed_rng(env.cfg.seed, env.buf.rng)
 
 
 # --------------------------------------------------------------------------- episodes
@@ -390,8 +390,8 @@ def run_batch(env, controller: Controller, take: int, trace=None) -> list[Episod
         outcome = torch.zeros(W, dtype=torch.int64, device=dev)  # 0 horizon, 1 fell, 2 stuck
         zero64 = torch.zeros((), dtype=torch.float64, device=dev)
         for k in range(T):
-            actions, contact_prob = controller.act(env)
-            env.step(actions, contact_prob=contact_prob)
+            actions, contact_prob, *rest = controller.act(env)
+            env.step(actions, contact_prob=contact_prob, feedforward=rest[0] if rest else None)
             if trace is not None:
                 trace.record(k, contact_prob)
             done = env.done != 0
