@@ -2,21 +2,21 @@
 # One bounded training call on a lent CUDA host (after the .gpuwheels chunks are installed).
 #   NAME=full ITERS=N [PRESET=gpu] [EXTRA="--no-probabilistic ..."] [TRAIN_TIMEOUT=s] \
 #     bash scripts/gpu_train.sh
-# Resumes from .gpucache/run_$NAME.tgz when it is carried (the run folder of the previous
+# Resumes from $CACHE/run_$NAME.tgz when it is carried (the run folder of the previous
 # call), else starts fresh. Writes $OUT/run_$NAME.tgz (config, metrics.csv, events,
 # checkpoints/last.pt only), $OUT/train_$NAME.log and $OUT/warpcache.tgz.
 set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 export WARP_CACHE_PATH="${WARP_CACHE_PATH:-/tmp/warpcache}"
-OUT="${OUT:-/tmp/out}"; NAME="${NAME:-full}"; RUN="/tmp/run_$NAME"
+CACHE="${CACHE:-.gpucache}"; OUT="${OUT:-/tmp/out}"; NAME="${NAME:-full}"; RUN="/tmp/run_$NAME"
 mkdir -p "$OUT" "$WARP_CACHE_PATH"
-[ -f .gpucache/warpcache.tgz ] && tar xzf .gpucache/warpcache.tgz -C "$WARP_CACHE_PATH"
+[ -f $CACHE/warpcache.tgz ] && tar xzf $CACHE/warpcache.tgz -C "$WARP_CACHE_PATH"
 nvidia-smi --query-gpu=name --format=csv,noheader | tee "$OUT/gpu.txt"
 python -m pip install -q --upgrade --no-deps --no-build-isolation --target /tmp/site . 2>&1 \
   | grep -v "already exists" | tail -2
 args=(--preset "${PRESET:-gpu}" --device cuda --iterations "${ITERS:-20}" --out "$RUN")
-if [ -f ".gpucache/run_$NAME.tgz" ]; then
-  rm -rf "$RUN"; tar xzf ".gpucache/run_$NAME.tgz" -C /tmp
+if [ -f "$CACHE/run_$NAME.tgz" ]; then
+  rm -rf "$RUN"; tar xzf "$CACHE/run_$NAME.tgz" -C /tmp
   args=(--resume "$RUN/checkpoints/last.pt" --iterations "${ITERS:-20}" --out "$RUN")
 fi
 # shellcheck disable=SC2086
