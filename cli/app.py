@@ -36,6 +36,7 @@ def _register() -> None:
     from magwarp.cli import (
         commands_bench,
         commands_eval,
+        commands_export,
         commands_report,
         commands_sim,
         commands_train,
@@ -46,6 +47,7 @@ def _register() -> None:
     commands_eval.register(app)
     commands_report.register(app)
     commands_bench.register(app)
+    commands_export.register(app)
 
 
 def main(argv: list[str] | None = None) -> None:

@@ -16,7 +16,11 @@ def register(app: typer.Typer) -> None:
 def evaluate(
     policy: Annotated[
         str | None,
-        typer.Option(metavar="PATH", help="Policy to evaluate: a magwarp train checkpoint (.pt)."),
+        typer.Option(
+            metavar="PATH",
+            help="Policy to evaluate: a magwarp train checkpoint (.pt), a magwarp export "
+            ".onnx (run through the deploy runtime), or pretrained.",
+        ),
     ] = None,
     controller: Annotated[
         str | None,
@@ -75,6 +79,14 @@ def evaluate(
             "episode of world 0 of the first condition: CSV, or .npz if PATH ends in .npz.",
         ),
     ] = None,
+    record: Annotated[
+        Path | None,
+        typer.Option(
+            metavar="PATH.usd",
+            help="Write the same episode as an animated USD stage (.usd, .usda or .usdc): "
+            "body transforms and each foot's EPM state as time samples.",
+        ),
+    ] = None,
 ) -> None:
     """Evaluate a controller: velocity RMSE, early termination, walking time, retention and
     recovery rate (dT = 1.2, 2.4, 3.6 s) over N episodes, with the realistic adhesion model.
@@ -91,6 +103,7 @@ def evaluate(
         patches=patches, device=device, worlds=worlds, seed=seed,
         overrides=tuple(set_ or ()), label=label, controller=controller, policy=policy,
         trace=None if trace is None else str(trace),
+        record=None if record is None else str(record),
     )  # fmt: skip
     err = Console(stderr=True, highlight=False)
     doc = evaluate(opts, note=lambda msg: err.print(f"magwarp: {msg}", soft_wrap=True))

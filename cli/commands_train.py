@@ -57,6 +57,14 @@ def train(
         bool,
         typer.Option("--no-modeling", help="Ablation: ideal adhesion, Prob_attach = 1."),
     ] = False,
+    distributed: Annotated[
+        bool,
+        typer.Option(
+            "--distributed",
+            help="Data-parallel run under torchrun (gloo on cpu, NCCL on cuda); --worlds is "
+            "per rank (docs/distributed.md).",
+        ),
+    ] = False,
     set_: Annotated[
         list[str] | None,
         typer.Option(
@@ -70,6 +78,7 @@ def train(
 
     A checkpoint is written every --checkpoint-every iterations, at the end and on
     Ctrl-C (the first one finishes the iteration, saves and exits with code 130).
+    Several GPUs: torchrun --nproc_per_node=K -m magwarp.cli train --distributed ...
     """
     from magwarp.train import TrainOptions
     from magwarp.train import train as run_training
@@ -78,10 +87,11 @@ def train(
         preset=preset, device=device, worlds=worlds, iterations=iterations, seed=seed,
         checkpoint_every=checkpoint_every, no_curriculum=no_curriculum,
         no_probabilistic=no_probabilistic, no_modeling=no_modeling,
-        overrides=tuple(set_ or ()), out=out, resume=resume,
+        overrides=tuple(set_ or ()), out=out, resume=resume, distributed=distributed,
     )  # fmt: skip
     result = run_training(opts)
     state = "interrupted at" if result.interrupted else "stopped at"
-    typer.echo(f"{state} iteration {result.iteration}; checkpoint {result.checkpoint}")
+    if result.rank == 0:
+        typer.echo(f"{state} iteration {result.iteration}; checkpoint {result.checkpoint}")
     if result.interrupted:
         raise SystemExit(EXIT_INTERRUPTED)

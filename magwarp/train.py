@@ -294,6 +294,8 @@ class TrainOptions:
     overrides: tuple[str, ...] = ()
     out: Path | None = None
     resume: Path | None = None
+    distributed: bool = False
+    """Join a torchrun process group (docs/distributed.md); env.num_worlds is per rank."""
 
 
 def config_from_json(text: str) -> TrainConfig:
@@ -597,6 +599,8 @@ class Session:
     env: Any
     runner: Any
     start: int
+    comm: Any = None
+    """The rank's ``magwarp.rl.distributed.Communicator`` (None: one process)."""
 
 
 def _warp_quiet() -> None:
@@ -619,11 +623,17 @@ def check_device(device: str) -> str:
     return resolve_device(device)
 
 
-def build_session(cfg: TrainConfig, preset: str, ckpt: dict[str, Any] | None = None) -> Session:
+def build_session(
+    cfg: TrainConfig, preset: str, ckpt: dict[str, Any] | None = None, comm: Any = None
+) -> Session:
     """Build the env and the learner; with ``ckpt``, restore learner, RNG and iteration.
 
     The env always starts fresh episodes: its in-flight episode state is not in the
     checkpoint. The Warp RNG state is restored when the world count is unchanged.
+    With ``comm`` (a Communicator, data-parallel training) this rank's env runs on
+    ``comm.env_device`` with ``env.seed + 10007 rank`` and its learner is seeded with
+    ``run.seed + 10007 rank``; a checkpoint holds rank 0's RNG states, so on resume
+    rank 0 restores them and the other ranks start fresh streams (docs/distributed.md).
     """
     import numpy as np
     import torch
@@ -631,28 +641,43 @@ def build_session(cfg: TrainConfig, preset: str, ckpt: dict[str, Any] | None = N
 
     from magwarp.rl import OnPolicyRunner, check_layout_hash, restore
 
-    check_device(cfg.env.device)
+    rank = comm.rank if comm is not None else 0
+    env_cfg, learner_seed = cfg.env, cfg.run.seed
+    if comm is not None:
+        from magwarp.rl.distributed import rank_seed
+
+        env_cfg = dataclasses.replace(
+            env_cfg, device=comm.env_device, seed=rank_seed(env_cfg.seed, rank)
+        )
+        learner_seed = rank_seed(learner_seed, rank)
+    check_device(env_cfg.device)
+    if comm is not None and env_cfg.device.startswith("cuda"):
+        wp.set_device(env_cfg.device)  # nothing of this rank lands on cuda:0 by default
     start = 0
     if ckpt is not None:
         check_layout_hash(ckpt, layout_hash(cfg))
         start = int(ckpt["iteration"])
+        if rank > 0:  # not the streams this rank began the original run with
+            learner_seed += 7919 * (start + 1)
     from magwarp.env import ClimbEnv
 
-    env = ClimbEnv(cfg.env, iteration=start)
-    runner = OnPolicyRunner(env, cfg.ppo.to_ppo_config(), seed=cfg.run.seed)
+    env = ClimbEnv(env_cfg, iteration=start)
+    runner = OnPolicyRunner(env, cfg.ppo.to_ppo_config(), seed=learner_seed, comm=comm)
     if ckpt is not None:
         check_layout_hash(ckpt, env.layout.hash())
-        restore(runner, ckpt)
+        restore(runner, ckpt, rng=rank == 0)
         rng = ckpt["extra"].get("warp_rng")
-        if rng is not None and tuple(rng.shape) == (env.num_worlds,):
+        if rank == 0 and rng is not None and tuple(rng.shape) == (env.num_worlds,):
             host = torch.as_tensor(rng).cpu().numpy().astype(np.uint32)
             env.buf.rng.assign(wp.array(host, dtype=wp.uint32, device=env.device))
         else:
-            # another world count: a fresh stream, distinct from the original run's
+            # another world count or another rank: a fresh stream, distinct from the
+            # original run's
             from magwarp.kernels import random as krng
 
-            krng.seed_rng(cfg.env.seed + 7919 * (start + 1), env.buf.rng)
-    return Session(cfg=cfg, preset=preset, env=env, runner=runner, start=start)
+            krng.seed_rng(env_cfg.seed + 7919 * (start + 1), env.buf.rng)
+        runner.broadcast_from_main()
+    return Session(cfg=cfg, preset=preset, env=env, runner=runner, start=start, comm=comm)
 
 
 def checkpoint_extra(session: Session) -> dict[str, Any]:
@@ -669,6 +694,7 @@ def checkpoint_extra(session: Session) -> dict[str, Any]:
         "config_hash": config_hash(session.cfg),
         "preset": session.preset,
         "num_worlds": int(env.num_worlds),
+        "world_size": int(runner.world_size),
     }
 
 
@@ -707,6 +733,13 @@ class TrainResult:
     interrupted: bool
     checkpoint: Path | None
     history: list[dict[str, Any]]
+    rank: int = 0
+    """This process's rank (0 without --distributed); only rank 0 writes outputs."""
+
+
+SIGINT_NOTE = "interrupt: finishing this iteration and writing a checkpoint (Ctrl-C again aborts)"
+SIGNAL_DEBOUNCE_S = 2.0
+"""Under torchrun one Ctrl-C reaches a worker twice (terminal, then the launcher)."""
 
 
 def train(
@@ -715,7 +748,10 @@ def train(
     """Resolve the config, build, (restore,) run and write every output; see module doc.
 
     A first SIGINT finishes the current iteration, writes the checkpoint and returns with
-    ``interrupted=True`` (the CLI then exits 130); a second one aborts at once.
+    ``interrupted=True`` (the CLI then exits 130); a second one aborts at once. With
+    ``opts.distributed`` the process joins torchrun's group (docs/distributed.md): every
+    rank runs its own env, rank 0 alone writes the outputs, SIGTERM stops like SIGINT,
+    and a second signal within 2 s of the first is the launcher's copy, not an abort.
     """
     from magwarp.rl import load_checkpoint
 
@@ -731,49 +767,87 @@ def train(
                 "nothing to run (--iterations is the absolute iteration to stop at)"
             )
     check_device(cfg.env.device)
-    out = opts.out if opts.out is not None else default_out_dir(preset, opts.resume)
-    out = prepare_out_dir(Path(out), resuming=ckpt is not None)
-    (out / "config.json").write_text(_config_json(cfg, preset) + "\n")
+    comm = None
+    if opts.distributed:
+        from magwarp.rl.distributed import init_distributed
 
-    session = build_session(cfg, preset, ckpt)
+        comm = init_distributed(cfg.env.device)
+    try:
+        return _train_session(opts, preset, cfg, ckpt, comm, console, note)
+    finally:
+        if comm is not None:
+            comm.close()
+
+
+def _train_session(
+    opts: TrainOptions,
+    preset: str,
+    cfg: TrainConfig,
+    ckpt: dict[str, Any] | None,
+    comm: Any,
+    console,
+    note: Callable[[str], None],
+) -> TrainResult:
+    main = comm is None or comm.is_main
+
+    def prepare() -> Path:
+        out = opts.out if opts.out is not None else default_out_dir(preset, opts.resume)
+        out = prepare_out_dir(Path(out), resuming=ckpt is not None)
+        (out / "config.json").write_text(_config_json(cfg, preset) + "\n")
+        return out
+
+    out = prepare() if comm is None else comm.run_on_main(prepare)
+    session = build_session(cfg, preset, ckpt, comm)
     start, stop = session.start, cfg.run.iterations
-    log = MetricsLog(out, start, cfg.run.tensorboard, note)
-    progress = Progress(start, stop, cfg.run.print_every, console)
-    stop_flag = {"sigint": False}
+    log = MetricsLog(out, start, cfg.run.tensorboard, note) if main else None
+    progress = Progress(start, stop, cfg.run.print_every, console) if main else None
+    stop_flag = {"sigint": False, "at": 0.0}
     t_start = time.perf_counter()
 
     def on_iteration(it: int, stats: dict[str, Any]) -> bool:
-        row = {"iteration": it, **schedule_row(session.env, it)}
-        row.update((k, v) for k, v in stats.items() if k != "iteration")
-        row["wall_s"] = time.perf_counter() - t_start
-        log.write(row)
-        progress.update(row)
-        every = cfg.run.checkpoint_every
-        if every > 0 and (it + 1) % every == 0 and it + 1 < stop:
-            save_training_checkpoint(session, out)
+        if main:
+            row = {"iteration": it, **schedule_row(session.env, it)}
+            row.update((k, v) for k, v in stats.items() if k != "iteration")
+            row["wall_s"] = time.perf_counter() - t_start
+            log.write(row)
+            progress.update(row)
+            every = cfg.run.checkpoint_every
+            if every > 0 and (it + 1) % every == 0 and it + 1 < stop:
+                save_training_checkpoint(session, out)
         return stop_flag["sigint"]
 
     def on_sigint(signum, frame):
+        now = time.monotonic()
         if stop_flag["sigint"]:
+            if comm is not None and now - stop_flag["at"] < SIGNAL_DEBOUNCE_S:
+                return
             raise KeyboardInterrupt
-        stop_flag["sigint"] = True
-        note("interrupt: finishing this iteration and writing a checkpoint (Ctrl-C again aborts)")
+        stop_flag["sigint"], stop_flag["at"] = True, now
+        if main:
+            note(SIGINT_NOTE)
 
-    installed, previous = False, None
+    signals = [signal.SIGINT] + ([signal.SIGTERM] if comm is not None else [])
+    previous: dict[int, Any] = {}
     with contextlib.suppress(ValueError):  # not the main thread: no handler
-        previous = signal.signal(signal.SIGINT, on_sigint)
-        installed = True
+        for sig in signals:
+            previous[sig] = signal.signal(sig, on_sigint)
     try:
         history = session.runner.learn(start, stop, on_iteration=on_iteration)
     finally:
-        progress.close()
-        log.close()
-        if installed:
-            signal.signal(signal.SIGINT, previous if previous is not None else signal.SIG_DFL)
-    path = save_training_checkpoint(session, out)
+        if progress is not None:
+            progress.close()
+        if log is not None:
+            log.close()
+        for sig, prev in previous.items():
+            signal.signal(sig, prev if prev is not None else signal.SIG_DFL)
+    interrupted = stop_flag["sigint"]
+    last = out / "checkpoints" / "last.pt"
+    path = save_training_checkpoint(session, out) if main else last
+    if comm is not None:
+        interrupted = comm.any(interrupted)  # also waits for rank 0's checkpoint
     return TrainResult(
-        out=out, iteration=int(session.runner.iteration), interrupted=stop_flag["sigint"],
-        checkpoint=path, history=history,
+        out=out, iteration=int(session.runner.iteration), interrupted=interrupted,
+        checkpoint=path, history=history, rank=comm.rank if comm is not None else 0,
     )  # fmt: skip
 
 

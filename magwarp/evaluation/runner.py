@@ -82,6 +82,8 @@ class EvalOptions:
     policy: str | None = None
     trace: str | None = None
     """Path of the per-leg trace of world 0's first episode of the first condition."""
+    record: str | None = None
+    """Path of the USD recording of the same episode (``.usd``, ``.usda`` or ``.usdc``)."""
 
     @property
     def num_worlds(self) -> int:
@@ -110,18 +112,34 @@ def parse_float_list(text: str, option: str, lo: float, hi: float) -> tuple[floa
     return tuple(out)
 
 
+def patch_rects(spec: str) -> list[tuple[float, float, float, float]]:
+    """Rectangles ``(x0, y0, x1, y1)`` of a ``--patches`` spec, corners sorted as
+    :func:`magwarp.env.parse_patches` sorts them, each finite with a positive area.
+
+    Parsed here, without importing the env (``magwarp scene`` needs no simulator)."""
+    rects = []
+    for item in filter(None, (s.strip() for s in spec.split(","))):
+        parts = item.split(":")
+        if len(parts) != 4:
+            raise ConfigError(f"patch {item!r}: expected x0:y0:x1:y1 in metres")
+        try:
+            x0, y0, x1, y1 = (float(p) for p in parts)
+        except ValueError:
+            raise ConfigError(f"patch {item!r}: expected numbers") from None
+        if not all(math.isfinite(v) for v in (x0, y0, x1, y1)):
+            raise ConfigError(f"--patches {spec!r}: coordinates must be finite")
+        x0, x1, y0, y1 = min(x0, x1), max(x0, x1), min(y0, y1), max(y0, y1)
+        if x1 <= x0 or y1 <= y0:
+            raise ConfigError(f"--patches {spec!r}: a rectangle has zero area")
+        rects.append((x0, y0, x1, y1))
+    return rects
+
+
 def check_patches(spec: str) -> str:
     """Validate a ``--patches`` spec (rectangles ``x0:y0:x1:y1[,...]`` in metres)."""
     if not spec.strip():
         return ""
-    from magwarp.env import parse_patches
-
-    rects = parse_patches(spec)
-    for x0, y0, x1, y1 in rects.tolist():
-        if not all(math.isfinite(v) for v in (x0, y0, x1, y1)):
-            raise ConfigError(f"--patches {spec!r}: coordinates must be finite")
-        if x1 <= x0 or y1 <= y0:
-            raise ConfigError(f"--patches {spec!r}: a rectangle has zero area")
+    patch_rects(spec)
     return spec.strip()
 
 
@@ -152,6 +170,11 @@ def validate(opts: EvalOptions) -> None:
             )
         if key in PINNED_KEYS:
             raise ConfigError(f"--set {key}: set by {PINNED_KEYS[key]}, not by --set")
+    if opts.record is not None:
+        from magwarp.usd.scene import check_usd_path, require_pxr
+
+        check_usd_path(opts.record, "--record")
+        require_pxr()
 
 
 # --------------------------------------------------------------------------- controllers
@@ -357,12 +380,14 @@ def set_condition(env, theta_deg: float, p_attach: float) -> None:
 # --------------------------------------------------------------------------- episodes
 
 
-def run_batch(env, controller: Controller, take: int, trace=None) -> list[EpisodeLog]:
+def run_batch(env, controller: Controller, take: int, trace=None, record=None) -> list[EpisodeLog]:
     """Reset every world, run until each world's first episode ended; logs of worlds < take.
 
     ``trace``: a :class:`magwarp.evaluation.trace.TraceRecorder` that records its world's
     signals each step; its :class:`Trace` of that world's first episode is then in
-    ``trace.result``.
+    ``trace.result``. ``record``: a :class:`magwarp.usd.UsdRecorder` (poses and EPM states
+    of its world, ``record.start()`` after the reset, ``record.record(k)`` after step k);
+    its :class:`~magwarp.usd.Recording` of that episode is then in ``record.result``.
     """
     import torch
     import warp as wp
@@ -371,6 +396,8 @@ def run_batch(env, controller: Controller, take: int, trace=None) -> list[Episod
     W, T, dt = env.num_worlds, env.max_episode_steps, env.control_dt
     horizon = T * dt
     env.reset()
+    if record is not None:
+        record.start()
     dev = env.obs.device
     lin, ang = t(env.buf.meas["base_lin_vel_h"]), t(env.buf.meas["base_ang_vel_h"])
     swing = t(env.buf.swing)
@@ -394,6 +421,8 @@ def run_batch(env, controller: Controller, take: int, trace=None) -> list[Episod
             env.step(actions, contact_prob=contact_prob, feedforward=rest[0] if rest else None)
             if trace is not None:
                 trace.record(k, contact_prob)
+            if record is not None:
+                record.record(k)
             done = env.done != 0
             live = active & ~done
             stance = swing == 0
@@ -421,6 +450,9 @@ def run_batch(env, controller: Controller, take: int, trace=None) -> list[Episod
     if trace is not None:
         w = trace.world
         trace.result = trace.finish(int(host["end"][w]), names[int(host["out"][w])])
+    if record is not None:
+        w = record.world
+        record.result = record.finish(int(host["end"][w]), names[int(host["out"][w])])
     for w in range(min(take, W)):
         times = [0.0] * int(host["place"][w])
         for k in host["fails"][:, w].nonzero()[0]:
@@ -440,12 +472,16 @@ def run_batch(env, controller: Controller, take: int, trace=None) -> list[Episod
     return logs
 
 
-def run_condition(env, controller: Controller, episodes: int, trace=None) -> list[EpisodeLog]:
+def run_condition(
+    env, controller: Controller, episodes: int, trace=None, record=None
+) -> list[EpisodeLog]:
     """``episodes`` logs from ``ceil(episodes / W)`` batches of the env's W worlds
-    (``trace`` records in the first batch only)."""
+    (``trace`` and ``record`` record in the first batch only)."""
     logs: list[EpisodeLog] = []
     while len(logs) < episodes:
-        logs += run_batch(env, controller, episodes - len(logs), trace if not logs else None)
+        first = not logs
+        logs += run_batch(env, controller, episodes - len(logs), trace if first else None,
+                          record if first else None)  # fmt: skip
     return logs
 
 
@@ -480,12 +516,22 @@ def evaluate(opts: EvalOptions, note: Callable[[str], None] | None = None) -> di
             from magwarp.evaluation.trace import TraceRecorder
 
             recorder = TraceRecorder(env, controller.name, theta, p)
-        logs = run_condition(env, controller, opts.episodes, recorder)
+        usd = None
+        if opts.record is not None and i == 0:
+            from magwarp.usd import UsdRecorder
+
+            usd = UsdRecorder(env, controller.name, theta, p, opts.patches)
+        logs = run_condition(env, controller, opts.episodes, recorder, usd)
         if recorder is not None:
             from magwarp.evaluation.trace import write_trace
 
             note(f"wrote trace {write_trace(recorder.result, opts.trace)} "
                  f"({len(recorder.result)} steps of world 0)")  # fmt: skip
+        if usd is not None:
+            from magwarp.usd import write_recording
+
+            note(f"wrote recording {write_recording(usd.result, opts.record)} "
+                 f"({len(usd.result)} time samples of world 0)")  # fmt: skip
         results.append(summarize(logs, p_attach=p, theta_deg=theta, horizon_s=horizon))
         note(
             f"theta {theta:g} deg, p_attach {p:g}: {opts.episodes} episodes in "
@@ -529,6 +575,7 @@ __all__ = [
     "evaluate",
     "make_controller",
     "parse_float_list",
+    "patch_rects",
     "run_batch",
     "run_condition",
     "set_condition",

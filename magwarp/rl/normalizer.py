@@ -5,9 +5,15 @@ Chan et al.'s pairwise formula, which needs no host-side branch: a first batch m
 the empty state (count 0) simply becomes the state. ``forward`` uses float32 copies of the
 mean and standard deviation, refreshed after every merge, so a step costs two small
 kernels and no host synchronisation.
+
+Data-parallel training sets ``all_reduce`` (an in-place sum over the ranks): ``update``
+then merges the moments of every rank's batch, so all ranks keep the same statistics,
+those of one process that saw the concatenated batch (docs/distributed.md).
 """
 
 from __future__ import annotations
+
+from collections.abc import Callable
 
 import torch
 from torch import nn
@@ -36,6 +42,8 @@ class EmpiricalNormalizer(nn.Module):
         self.register_buffer("_mean32", torch.zeros(size), persistent=False)
         self.register_buffer("_std32", torch.ones(size), persistent=False)
         self._refresh()
+        self.all_reduce: Callable[[torch.Tensor], object] | None = None
+        """In-place sum over the ranks of data-parallel training (None: one process)."""
 
     @property
     def std(self) -> torch.Tensor:
@@ -73,7 +81,24 @@ class EmpiricalNormalizer(nn.Module):
             return
         x = x.reshape(-1, self.size)
         var_b, mean_b = torch.var_mean(x.to(torch.float64), dim=0, correction=0)
-        self.merge(float(x.shape[0]), mean_b, var_b)
+        if self.all_reduce is None:
+            self.merge(float(x.shape[0]), mean_b, var_b)
+        else:
+            self._merge_all_ranks(float(x.shape[0]), mean_b, var_b)
+
+    def _merge_all_ranks(self, n_b: float, mean_b: torch.Tensor, var_b: torch.Tensor) -> None:
+        # Moments about the running mean (equal on every rank), so the float64 sums do
+        # not cancel once the statistics have settled: one all-reduce of 2 * size + 1.
+        d = mean_b - self.mean
+        buf = torch.cat([
+            torch.full((1,), n_b, dtype=torch.float64, device=self.mean.device),
+            d * n_b, (var_b + d * d) * n_b,
+        ])  # fmt: skip
+        self.all_reduce(buf)
+        n = buf[0]
+        d_all = buf[1 : 1 + self.size] / n
+        var_all = (buf[1 + self.size :] / n - d_all * d_all).clamp_min(0.0)
+        self.merge(n, self.mean + d_all, var_all)
 
     def forward(self, x: torch.Tensor) -> torch.Tensor:
         y = (x - self._mean32) / self._std32

@@ -4,6 +4,8 @@ concurrent estimator's supervised update, on the same mini-batches.
 The actor-critic (with its log-std) and the estimator have separate Adam optimizers: the
 adaptive KL schedule changes only the actor-critic's learning rate, and the estimator's
 gradient never mixes with PPO's (its inputs in the actor are stored constants).
+Data-parallel training (``comm``) averages the gradients over the ranks after every
+backward and agrees the KL across them (docs/distributed.md).
 """
 
 from __future__ import annotations
@@ -15,6 +17,7 @@ from dataclasses import dataclass
 import torch
 import torch.nn.functional as F
 
+from magwarp.rl.distributed import Communicator, mean_std_from_sums
 from magwarp.rl.networks import ConcurrentPolicy
 from magwarp.rl.storage import MiniBatch, RolloutStorage
 
@@ -101,20 +104,29 @@ def gaussian_kl(
 
 
 def estimator_losses(
-    raw: torch.Tensor, target: torch.Tensor, mask: torch.Tensor
+    raw: torch.Tensor,
+    target: torch.Tensor,
+    mask: torch.Tensor,
+    count: torch.Tensor | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
     """(lin vel MSE, foot height MSE, contact BCE) over the samples with mask 1.
 
     ``raw`` (B, 11) are the estimator's raw outputs (contact as logits), ``target``
-    (B, 11) = [lin vel 3, foot heights 4, contact 0/1 4].
+    (B, 11) = [lin vel 3, foot heights 4, contact 0/1 4]. ``count`` replaces the divisor
+    ``max(mask.sum(), 1)`` (data-parallel training passes the global count / ranks, so
+    that the averaged gradient is the global mean's).
     """
     w = mask.unsqueeze(-1)
-    n = mask.sum().clamp_min(1.0)
+    n = mask.sum().clamp_min(1.0) if count is None else count
     v = ((raw[:, :3] - target[:, :3]).square() * w).sum() / (3.0 * n)
     h = ((raw[:, 3:7] - target[:, 3:7]).square() * w).sum() / (4.0 * n)
     bce = F.binary_cross_entropy_with_logits(raw[:, 7:11], target[:, 7:11], reduction="none")
     c = (bce * w).sum() / (4.0 * n)
     return v, h, c
+
+
+def normalize(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
+    return (x - mean) / (std + 1e-8)
 
 
 class PPO:
@@ -124,12 +136,22 @@ class PPO:
         policy: the ConcurrentPolicy to train (already on its device).
         cfg: hyper-parameters.
         generator: CPU torch.Generator for the mini-batch permutations.
+        comm: data-parallel training (``magwarp.rl.distributed.Communicator``): gradients
+            averaged over the ranks, KL, estimator count and mini-batch advantage moments
+            agreed; None = one process.
     """
 
-    def __init__(self, policy: ConcurrentPolicy, cfg: PPOConfig, generator: torch.Generator):
+    def __init__(
+        self,
+        policy: ConcurrentPolicy,
+        cfg: PPOConfig,
+        generator: torch.Generator,
+        comm: Communicator | None = None,
+    ):
         self.policy = policy
         self.cfg = cfg
         self.generator = generator
+        self.comm = comm
         self.learning_rate = float(cfg.learning_rate)
         self.optimizer = torch.optim.Adam(policy.actor_critic.parameters(), lr=self.learning_rate)
         self.estimator_optimizer = torch.optim.Adam(
@@ -150,11 +172,50 @@ class PPO:
             lr = min(c.lr_max, lr * c.lr_factor)
         self.set_learning_rate(lr)
 
-    def _ppo_step(self, mb: MiniBatch) -> dict[str, torch.Tensor]:
+    def _agree(
+        self, kl: torch.Tensor, mb: MiniBatch, adv_moments: bool
+    ) -> tuple[torch.Tensor, torch.Tensor, tuple[torch.Tensor, torch.Tensor] | None]:
+        """One all-reduce: (mean KL, estimator divisor, advantage mean/std or None).
+
+        Every rank's mini-batch has the same size, so the mean of the ranks' KL means is
+        the global mean. The estimator divisor is the global masked count / ranks: with
+        it, the averaged gradient is the gradient of the global masked mean.
+        """
+        comm = self.comm
+        parts = [kl.detach().to(torch.float64).reshape(1),
+                 mb.estimator_mask.sum().to(torch.float64).reshape(1)]  # fmt: skip
+        if adv_moments:
+            a = mb.advantages.detach().to(torch.float64)
+            parts.append(torch.stack([a.new_tensor(float(a.numel())), a.sum(), a.square().sum()]))
+        buf = comm.all_reduce_sum_(torch.cat(parts))
+        k = float(comm.world_size)
+        kl_all = (buf[0] / k).to(kl.dtype)
+        est_div = (buf[1].clamp_min(1.0) / k).to(mb.estimator_mask.dtype)
+        moments = None
+        if adv_moments:
+            moments = mean_std_from_sums(buf[2], buf[3], buf[4], mb.advantages.dtype)
+        return kl_all, est_div, moments
+
+    def ppo_gradients(self, mb: MiniBatch) -> tuple[dict[str, torch.Tensor], torch.Tensor | None]:
+        """PPO losses of one mini-batch; the gradient in the actor-critic's ``.grad``.
+
+        Adapts the learning rate (adaptive schedule) from the mini-batch KL. With
+        ``comm`` the gradient is the ranks' average and the second value is the agreed
+        estimator divisor for :meth:`estimator_gradients` (None in one process).
+        """
         c, ac = self.cfg, self.policy.actor_critic
         mean, std = ac.distribution(mb.actor_obs)
         with torch.no_grad():
             kl = gaussian_kl(mb.mu, mb.sigma, mean, std).mean()
+        adv = mb.advantages
+        norm_mb = c.advantage_normalization == "minibatch"
+        est_div = None
+        if self.comm is not None:
+            kl, est_div, moments = self._agree(kl, mb, norm_mb)
+            if moments is not None:
+                adv = normalize(adv, *moments)
+        elif norm_mb:
+            adv = normalize(adv, adv.mean(), adv.std())
         if c.schedule == "adaptive":
             # One host read per mini-batch (not in the env step loop).
             self._adapt_learning_rate(float(kl))
@@ -162,8 +223,7 @@ class PPO:
         entropy = ac.entropy(std).mean()
         ratio = torch.exp(log_prob - mb.log_probs)
         surr = -torch.min(
-            ratio * mb.advantages,
-            torch.clamp(ratio, 1.0 - c.clip_param, 1.0 + c.clip_param) * mb.advantages,
+            ratio * adv, torch.clamp(ratio, 1.0 - c.clip_param, 1.0 + c.clip_param) * adv
         ).mean()
         value = ac.value(mb.actor_obs, mb.privileged)
         if c.value_clip > 0:
@@ -176,18 +236,24 @@ class PPO:
         loss = surr + c.value_loss_coef * value_loss - c.entropy_coef * entropy
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(ac.parameters(), c.max_grad_norm)
-        self.optimizer.step()
+        if self.comm is not None:
+            self.comm.average_gradients(ac.parameters())
         clip_frac = ((ratio - 1.0).abs() > c.clip_param).float().mean()
         return {
             "surrogate": surr.detach(), "value": value_loss.detach(),
             "entropy": entropy.detach(), "kl": kl, "clip_fraction": clip_frac.detach(),
-        }  # fmt: skip
+        }, est_div  # fmt: skip
 
-    def _estimator_step(self, mb: MiniBatch) -> dict[str, torch.Tensor]:
+    def estimator_gradients(
+        self, mb: MiniBatch, count: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor]:
+        """Estimator losses of one mini-batch; the gradient in the estimator's ``.grad``.
+
+        ``count``: the divisor :meth:`ppo_gradients` agreed (data-parallel training).
+        """
         c, pol = self.cfg, self.policy
         raw = pol.estimator(pol.estimator_input(mb.actor_obs))
-        v, h, b = estimator_losses(raw, mb.estimator_target, mb.estimator_mask)
+        v, h, b = estimator_losses(raw, mb.estimator_target, mb.estimator_mask, count)
         loss = (
             c.estimator_lin_vel_weight * v
             + c.estimator_height_weight * h
@@ -195,34 +261,55 @@ class PPO:
         )
         self.estimator_optimizer.zero_grad(set_to_none=True)
         loss.backward()
-        torch.nn.utils.clip_grad_norm_(pol.estimator.parameters(), c.estimator_max_grad_norm)
-        self.estimator_optimizer.step()
+        if self.comm is not None:
+            self.comm.average_gradients(pol.estimator.parameters())
         return {
             "estimator": loss.detach(), "estimator_lin_vel": v.detach(),
             "estimator_height": h.detach(), "estimator_contact": b.detach(),
         }  # fmt: skip
+
+    def _ppo_step(self, mb: MiniBatch) -> tuple[dict[str, torch.Tensor], torch.Tensor | None]:
+        parts = self.ppo_gradients(mb)
+        torch.nn.utils.clip_grad_norm_(
+            self.policy.actor_critic.parameters(), self.cfg.max_grad_norm
+        )
+        self.optimizer.step()
+        return parts
+
+    def _estimator_step(
+        self, mb: MiniBatch, count: torch.Tensor | None = None
+    ) -> dict[str, torch.Tensor]:
+        parts = self.estimator_gradients(mb, count)
+        torch.nn.utils.clip_grad_norm_(
+            self.policy.estimator.parameters(), self.cfg.estimator_max_grad_norm
+        )
+        self.estimator_optimizer.step()
+        return parts
 
     def update(self, storage: RolloutStorage) -> dict[str, float]:
         """Run the PPO epochs on a filled storage (returns computed); mean losses.
 
         Keys: surrogate, value, entropy, kl, clip_fraction, lr (after the update),
         action_std, estimator (weighted total), estimator_lin_vel (MSE, (m/s)^2),
-        estimator_height (MSE, m^2), estimator_contact (BCE).
+        estimator_height (MSE, m^2), estimator_contact (BCE). With ``comm``, every loss is
+        the mean over the ranks.
         """
         c = self.cfg
         sums: dict[str, torch.Tensor] = {}
         n = 0
-        batches = storage.mini_batches(
-            c.num_mini_batches, c.num_learning_epochs, self.generator,
-            normalize_advantages=c.advantage_normalization == "minibatch",
-        )  # fmt: skip
+        batches = storage.mini_batches(c.num_mini_batches, c.num_learning_epochs, self.generator)
         for mb in batches:
-            parts = self._ppo_step(mb)
-            parts.update(self._estimator_step(mb))
+            parts, est_div = self._ppo_step(mb)
+            parts.update(self._estimator_step(mb, est_div))
             for k, v in parts.items():
                 sums[k] = sums[k] + v if k in sums else v.clone()
             n += 1
-        out = {k: float(v) / n for k, v in sums.items()}
+        keys = list(sums)
+        total = torch.stack([sums[k].to(torch.float64) for k in keys])
+        if self.comm is not None:
+            # KL is already the global mean; averaging it again changes nothing
+            total = self.comm.all_reduce_sum_(total) / self.comm.world_size
+        out = dict(zip(keys, (v / n for v in total.tolist()), strict=True))
         out["lr"] = self.learning_rate
         out["action_std"] = float(torch.exp(self.policy.actor_critic.log_std.detach()).mean())
         for k, v in out.items():

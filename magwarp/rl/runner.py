@@ -6,6 +6,11 @@ of statistics. The step loop has no host synchronisation of its own: episode ret
 lengths, termination causes, reward terms are accumulated in device tensors and read
 with one copy per iteration. (The adaptive learning rate reads the KL once per
 mini-batch, in the update, not in the step loop.)
+
+With a ``Communicator`` (data-parallel training, docs/distributed.md) each rank runs
+this loop on its own env; the weights start as rank 0's, gradients are averaged, the
+normalizers and advantage normalization see every rank's samples, and the statistics
+of an iteration (and ``total_steps``) cover all ranks.
 """
 
 from __future__ import annotations
@@ -16,6 +21,7 @@ from typing import Any
 
 import torch
 
+from magwarp.rl.distributed import Communicator
 from magwarp.rl.networks import ConcurrentPolicy
 from magwarp.rl.ppo import PPO, PPOConfig
 from magwarp.rl.protocol import CAUSE_NAMES, VecEnv, torch_device
@@ -37,6 +43,9 @@ class OnPolicyRunner:
             permutation generator (seed + 1).
         log_fn: called with every iteration's stats dict.
         iteration_callback: called after every iteration of every ``learn`` call.
+        comm: data-parallel training over ranks (None: one process). Every rank must
+            build its runner (the weights are broadcast from rank 0 here) and call
+            ``learn`` with the same iterations.
     """
 
     def __init__(
@@ -47,6 +56,7 @@ class OnPolicyRunner:
         seed: int = 0,
         log_fn: Callable[[dict[str, Any]], None] | None = None,
         iteration_callback: IterationCallback | None = None,
+        comm: Communicator | None = None,
     ):
         self.env = env
         self.cfg = cfg = ppo_cfg or PPOConfig()
@@ -77,7 +87,13 @@ class OnPolicyRunner:
         self.action_generator.manual_seed(self.seed)
         self.shuffle_generator = torch.Generator()
         self.shuffle_generator.manual_seed(self.seed + 1)
-        self.alg = PPO(self.policy, cfg, self.shuffle_generator)
+        self.comm = comm
+        self.world_size = comm.world_size if comm is not None else 1
+        self.alg = PPO(self.policy, cfg, self.shuffle_generator, comm)
+        if comm is not None:
+            self.policy.obs_normalizer.all_reduce = comm.all_reduce_sum_
+            self.policy.privileged_normalizer.all_reduce = comm.all_reduce_sum_
+            self.broadcast_from_main()
         self.storage = RolloutStorage(
             cfg.num_steps_per_env, W, self.policy.actor_obs_dim, priv_dim, self.num_actions,
             device=self.device,
@@ -101,6 +117,18 @@ class OnPolicyRunner:
         self._needs_reset = True
 
     # ------------------------------------------------------------------ state
+
+    def broadcast_from_main(self) -> None:
+        """Give every rank rank 0's weights, normalizer statistics and learning rate.
+
+        Called when the runner is built; call it again after restoring a checkpoint on
+        every rank (the optimizer states are not broadcast: every rank restores the same
+        file, or starts with fresh ones).
+        """
+        if self.comm is None:
+            return
+        self.comm.broadcast_module_(self.policy)  # with the normalizers' float32 copies
+        self.alg.set_learning_rate(self.comm.broadcast_float(self.alg.learning_rate))
 
     def request_reset(self) -> None:
         """Reset the env (and episode trackers) at the start of the next ``learn``."""
@@ -157,19 +185,27 @@ class OnPolicyRunner:
                 for i, name in enumerate(self._scalar_terms):
                     self._term_sum[n + i].add_(extras[name].sum())
         last_values = pol.value(obs, env.privileged)
+        norm = cfg.advantage_normalization == "rollout"
         st.compute_returns(
-            last_values, cfg.gamma, cfg.lam,
-            normalize_advantages=cfg.advantage_normalization == "rollout",
-        )  # fmt: skip
+            last_values, cfg.gamma, cfg.lam, normalize_advantages=norm and self.comm is None
+        )
+        if norm and self.comm is not None:
+            # over every rank's rollout, as one process holding all worlds would
+            a = st.advantages
+            mean, std = self.comm.mean_std(a)
+            a.copy_((a - mean) / (std + 1e-8))
 
     def _read_stats(self) -> dict[str, Any]:
         parts = [self._acc, self._cause_count]
         if self.term_names:
             parts.append(self._term_sum)
-        host = torch.cat(parts).cpu().tolist()  # the one host read of the iteration
+        flat = torch.cat(parts)
+        if self.comm is not None:
+            self.comm.all_reduce_sum_(flat)
+        host = flat.cpu().tolist()  # the one host read of the iteration
         for t in parts:
             t.zero_()
-        n_steps = self.cfg.num_steps_per_env * self.num_worlds
+        n_steps = self.cfg.num_steps_per_env * self.num_worlds * self.world_size
         reward_sum, episodes, ret_sum, len_sum = host[:4]
         stats: dict[str, Any] = {
             "mean_reward": reward_sum / n_steps,
@@ -201,6 +237,8 @@ class OnPolicyRunner:
 
         Afterwards ``self.iteration`` is the next iteration to run (what a checkpoint
         stores). The env is reset before the first rollout of a fresh or restored runner.
+        With ``comm``, ``steps_per_s`` and ``total_steps`` count every rank's steps, the
+        timings are this rank's, and a stop requested on any rank stops all of them.
         """
         history: list[dict[str, Any]] = []
         self.iteration = int(start_iteration)
@@ -218,7 +256,7 @@ class OnPolicyRunner:
             losses = self.alg.update(self.storage)
             self._sync()
             t2 = time.perf_counter()
-            steps = self.cfg.num_steps_per_env * self.num_worlds
+            steps = self.cfg.num_steps_per_env * self.num_worlds * self.world_size
             self.total_steps += steps
             self.iteration = it + 1
             stats = {"iteration": it, **self._read_stats()}
@@ -234,6 +272,8 @@ class OnPolicyRunner:
             for cb in (self.iteration_callback, on_iteration):
                 if cb is not None and cb(it, stats):
                     stop = True
+            if self.comm is not None:
+                stop = self.comm.any(stop)  # every rank stops after the same iteration
             if stop:
                 break
         return history

@@ -1,0 +1,256 @@
+"""magwarp.deploy: the runtime without warp/torch, its EPM rules and observation state, and
+sim-to-sim: the ONNX policy driven through the runtime matches the torch policy in the env.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import textwrap
+from pathlib import Path
+
+import numpy as np
+import pytest
+import torch
+from magwarp.cli.app import main
+from magwarp.kernels.reference.observations import observation_layout
+from test_export import random_checkpoint, torch_outputs
+
+from magwarp.deploy import ClimbRuntime, EpmRule, Measurement
+
+REPO = Path(__file__).resolve().parent.parent
+TOL = 1e-5
+BLOCK = """
+import importlib.abc, sys
+class _Block(importlib.abc.MetaPathFinder):
+    def find_spec(self, name, path=None, target=None):
+        if name.split(".")[0] in ("warp", "torch", "newton"):
+            raise ImportError(f"{name} is blocked in this test")
+sys.meta_path.insert(0, _Block())
+"""
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    root = tmp_path_factory.mktemp("deploy")
+    ckpt = random_checkpoint(root / "toy.pt", seed=1)
+    main(["export", "--policy", str(ckpt), "--out", str(root / "toy.onnx")])
+    return {"ckpt": ckpt, "onnx": root / "toy.onnx", "root": root}
+
+
+def _measurements(steps: int, batch: int, seed: int = 0) -> list[dict[str, np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    out = []
+    for _ in range(steps):
+        g = rng.standard_normal((batch, 3))
+        out.append({
+            "q": rng.uniform(-1, 1, (batch, 12)), "qd": rng.uniform(-3, 3, (batch, 12)),
+            "gravity_b": g / np.linalg.norm(g, axis=1, keepdims=True),
+            "ang_vel_b": rng.uniform(-1, 1, (batch, 3)),
+            "foot_pos_b": rng.uniform(-0.2, 0.2, (batch, 4, 3)),
+            "command": rng.uniform(-0.5, 0.5, (batch, 3)),
+        })  # fmt: skip
+    return out
+
+
+def _drive(runtime: ClimbRuntime, meas: list[dict], reset_at: int) -> dict[str, np.ndarray]:
+    rows: dict[str, list] = {"obs": [], "actions": [], "targets": [], "on": [], "pulses": []}
+    for k, m in enumerate(meas):
+        if k == reset_at:
+            runtime.reset(np.array([True, False]))
+        o = runtime.step(Measurement(**m))
+        for key, v in (("obs", o.obs), ("actions", o.actions), ("targets", o.joint_targets),
+                       ("on", o.magnet_on), ("pulses", o.pulses)):  # fmt: skip
+            rows[key].append(v)
+    return {k: np.stack(v) for k, v in rows.items()}
+
+
+def test_runtime_runs_without_warp_or_torch_and_computes_the_policy(model, tmp_path):
+    meas = _measurements(8, 2)
+    np.savez(tmp_path / "meas.npz", **{f"{k}_{i}": v for i, m in enumerate(meas)
+                                       for k, v in m.items()})  # fmt: skip
+    code = BLOCK + textwrap.dedent(f"""
+        import numpy as np
+        from magwarp.deploy import ClimbRuntime, Measurement
+        data = np.load({str(tmp_path / "meas.npz")!r})
+        names = ("q", "qd", "gravity_b", "ang_vel_b", "foot_pos_b", "command")
+        rt = ClimbRuntime({str(model["onnx"])!r}, num_robots=2, epm_rule="hardware")
+        out = {{"obs": [], "actions": [], "targets": [], "on": [], "pulses": []}}
+        for k in range(8):
+            if k == 5:
+                rt.reset(np.array([True, False]))
+            o = rt.step(Measurement(**{{n: data[f"{{n}}_{{k}}"] for n in names}}))
+            for key, v in (("obs", o.obs), ("actions", o.actions), ("targets", o.joint_targets),
+                           ("on", o.magnet_on), ("pulses", o.pulses)):
+                out[key].append(v)
+        np.savez({str(tmp_path / "out.npz")!r}, **{{k: np.stack(v) for k, v in out.items()}})
+        assert not any(m.split(".")[0] in ("warp", "torch", "newton") for m in sys.modules)
+        print("ok")
+    """)
+    env = {**os.environ, "OMP_NUM_THREADS": "1"}
+    proc = subprocess.run([sys.executable, "-c", code], cwd=REPO, capture_output=True,
+                          text=True, timeout=300, env=env)  # fmt: skip
+    assert proc.returncode == 0 and proc.stdout.strip().endswith("ok"), proc.stderr[-2000:]
+    sub = dict(np.load(tmp_path / "out.npz"))
+    here = _drive(ClimbRuntime(model["onnx"], 2, epm_rule="hardware"), meas, reset_at=5)
+    for key in here:
+        assert np.array_equal(sub[key], here[key]), key
+    # the ONNX actions are the torch policy's for the runtime's observations
+    want = torch_outputs(model["ckpt"], here["obs"].reshape(-1, here["obs"].shape[-1]))
+    assert np.abs(here["actions"].reshape(-1, 16) - want["actions"]).max() <= TOL
+    # joint targets = nominal + 0.5 clip(a, +-4)
+    rt = ClimbRuntime(model["onnx"], 2)
+    expect = rt.info.nominal_q + 0.5 * np.clip(here["actions"][..., :12], -4, 4)
+    assert np.allclose(here["targets"], expect, atol=1e-6)
+
+
+def test_runtime_observation_state_filter_history_clock_and_targets(model):
+    layout = observation_layout()
+    sl = layout.proprio.slices
+    rt = ClimbRuntime(model["onnx"], 2)
+    meas = _measurements(3, 2, seed=5)
+    o1 = rt.step(Measurement(**meas[0]))
+    o2 = rt.step(Measurement(**meas[1]))
+    q1, q2 = meas[0]["q"], meas[1]["q"]
+    # first step: raw values, history filled with the current q, targets nominal, clock 0
+    assert np.allclose(o1.obs[:, sl["q"]], q1, atol=1e-6)
+    assert np.allclose(o1.obs[:, sl["q_hist"]], np.tile(q1, 3), atol=1e-6)
+    assert np.allclose(o1.obs[:, sl["target_hist"]], np.tile(rt.info.nominal_q, 2), atol=1e-6)
+    assert np.allclose(o1.obs[:, sl["clock"]][:, 0::2], np.sin(0.5 * np.pi * np.arange(1, 5)))
+    # second step: low-pass (alpha 0.35) on filtered blocks, raw clock and command
+    a = 0.35
+    assert np.allclose(o2.obs[:, sl["q"]], (1 - a) * q1 + a * q2, atol=1e-6)
+    o3 = rt.step(Measurement(**meas[2]))
+    hist3 = np.concatenate([q2, q1, q1], axis=1)  # q at t-1, t-2, t-3, newest first
+    assert np.allclose(o3.obs[:, sl["q_hist"]], (1 - a) * o2.obs[:, sl["q_hist"]] + a * hist3,
+                       atol=1e-6)  # fmt: skip
+    targets = (1 - a) * np.tile(rt.info.nominal_q, 2) + a * np.concatenate(
+        [o1.joint_targets, np.broadcast_to(rt.info.nominal_q, (2, 12))], axis=1
+    )
+    assert np.allclose(o2.obs[:, sl["target_hist"]], targets, atol=1e-6)
+    phase = 2 * np.pi * 0.02 / 1.2 + 0.5 * np.pi * np.arange(1, 5)
+    assert np.allclose(o2.obs[:, sl["clock"]][:, 1::2], np.cos(phase), atol=1e-6)
+    assert np.allclose(o2.obs[:, sl["command"]], meas[1]["command"], atol=1e-6)
+
+
+def test_epm_rules_sim_and_hardware():
+    c = [0.9, 0.3, 0.3, 0.3, 0.9, 0.9, 0.9]  # contact probability of one foot, per step
+    a = [1.0, 1.0, 1.0, 1.0, 1.0, 0.2, 1.0]  # magnet command
+    runs = {}
+    for rule in ("sim", "hardware"):
+        epm = EpmRule(1, rule, dt=0.02, release_time=0.02)
+        epm.reset(on=False)
+        ons, pulses = [], []
+        for ck, ak in zip(c, a, strict=True):
+            on, p = epm.step(np.full((1, 4), ak), np.full((1, 4), ck))
+            ons.append(int(on[0, 0]))
+            pulses.append(int(p[0, 0]))
+        runs[rule] = (ons, pulses)
+    assert runs["sim"] == ([1, 0, 0, 0, 1, 0, 1], [1, -1, 0, 0, 1, -1, 1])
+    # hardware: ON holds through one 20 ms step of low contact, drops once it is > 20 ms;
+    # a magnet command below 0.5 releases at once
+    assert runs["hardware"] == ([1, 1, 0, 0, 1, 0, 1], [1, 0, -1, 0, 1, -1, 1])
+    with pytest.raises(Exception, match="EPM rule"):
+        EpmRule(1, "sometimes")
+
+
+def _env_and_controllers(model, overrides=()):
+    from magwarp.env import ClimbEnv
+    from magwarp.evaluation.onnx_controller import OnnxController
+    from magwarp.evaluation.runner import (
+        EvalOptions,
+        PolicyController,
+        check_device,
+        eval_env_config,
+        set_condition,
+    )
+
+    pc, oc = PolicyController(model["ckpt"]), OnnxController(model["onnx"])
+    # 0.3 s episodes: every world resets (time-out or fall) several times in 50 steps
+    opts = EvalOptions(episodes=3, horizon_s=0.3, worlds=3, seed=1, overrides=tuple(overrides))
+    check_device("cpu")
+    env = ClimbEnv(eval_env_config(pc.base_env_config(), opts, False, 90.0, 1.0))
+    pc.bind(env)
+    oc.bind(env)
+    set_condition(env, 90.0, 1.0)
+    return env, pc, oc
+
+
+@pytest.mark.parametrize("rule", ["sim", "hardware"])
+def test_sim_to_sim_runtime_matches_the_torch_policy_step_by_step(model, rule, torch_one_thread):
+    import warp as wp
+
+    env, pc, oc = _env_and_controllers(model, [f"adhesion.epm_rule={rule}"])
+    env.reset()
+    epm_cmd = wp.to_torch(env.adhesion.epm_cmd)
+    diff = {"actions": 0.0, "contact": 0.0, "obs": 0.0}
+    resets = epm_mismatch = rule_matters = 0
+    for _ in range(50):
+        actions, contact = oc.act(env)  # from the raw signals, not env.obs
+        with torch.inference_mode():
+            a_ref, c_ref = pc.act(env)  # from env.obs
+        diff["actions"] = max(diff["actions"], float((actions - a_ref).abs().max()))
+        diff["contact"] = max(diff["contact"], float((contact - c_ref).abs().max()))
+        diff["obs"] = max(diff["obs"], float(np.abs(oc.last.obs - env.obs.numpy()).max()))
+        env.step(actions, contact_prob=contact)
+        live = env.done.numpy() == 0  # an ended world is reset (magnets placed ON)
+        resets += int((~live).sum())
+        epm_mismatch += int((epm_cmd.numpy()[live] != oc.last.magnet_on[live]).sum())
+        memoryless = (contact.numpy() >= 0.5) & (actions.numpy()[:, 12:] >= 0.5)
+        rule_matters += int((memoryless[live] != oc.last.magnet_on[live]).sum())
+    assert diff["actions"] <= TOL and diff["contact"] <= TOL and diff["obs"] <= TOL, diff
+    assert epm_mismatch == 0  # the runtime's EPM command is the env's, foot by foot
+    assert resets >= 3
+    assert (rule_matters > 0) == (rule == "hardware")
+
+
+def test_independent_rollouts_of_onnx_and_torch_agree(model, torch_one_thread):
+    from magwarp.evaluation.runner import set_condition
+
+    env, pc, oc = _env_and_controllers(model)
+    runs = []
+    for controller in (pc, oc):
+        set_condition(env, 90.0, 1.0)
+        env.reset()
+        steps = []
+        for _ in range(50):
+            with torch.inference_mode():
+                actions, contact = controller.act(env)
+            steps.append(actions.clone().numpy())
+            env.step(actions, contact_prob=contact)
+        runs.append(np.stack(steps))
+    # float32 differences (<= 1e-5 per step) pass through contact physics for 50 steps
+    assert np.abs(runs[0] - runs[1]).max() <= 1e-3
+    assert np.abs(runs[0]).max() > 0.5
+
+
+def test_eval_cli_runs_the_onnx_export(model, tmp_path, capsys):
+    from magwarp.evaluation.report import check_schema
+
+    docs = {}
+    for kind in ("ckpt", "onnx"):
+        out = tmp_path / f"{kind}.json"
+        main(["eval", "--policy", str(model[kind]), "--episodes", "2", "--horizon", "0.2",
+              "--p-attach", "0.85", "--json", str(out)])  # fmt: skip
+        docs[kind] = json.loads(out.read_text())
+        check_schema(docs[kind])
+    onnx_doc, pt_doc = docs["onnx"], docs["ckpt"]
+    assert onnx_doc["controller"] == "policy" and onnx_doc["label"] == "full"
+    assert onnx_doc["config"]["policy_format"] == "onnx"
+    assert onnx_doc["config"]["env"] == pt_doc["config"]["env"]
+    (r_o,), (r_t,) = onnx_doc["results"], pt_doc["results"]
+    assert r_o["terminations"] == r_t["terminations"]
+    assert r_o["adhesion_failures"] == r_t["adhesion_failures"]
+    assert abs(r_o["vel_rmse"]["mean"] - r_t["vel_rmse"]["mean"]) < 1e-3
+
+
+def test_missing_or_broken_onnx_file_is_one_line(model, tmp_path, capsys):
+    (tmp_path / "broken.onnx").write_bytes(b"\x00not onnx")
+    for path, needle in ((tmp_path / "missing.onnx", "not found"),
+                         (tmp_path / "broken.onnx", "cannot load")):  # fmt: skip
+        with pytest.raises(SystemExit) as e:
+            main(["eval", "--policy", str(path), "--episodes", "1"])
+        err = capsys.readouterr().err.strip()
+        assert e.value.code == 2 and len(err.splitlines()) == 1 and needle in err, err
