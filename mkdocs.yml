@@ -44,6 +44,7 @@ nav:
       - Export and deploy: export.md
       - USD scenes and recordings: usd.md
       - Distributed training: distributed.md
+      - Differentiable adhesion: differentiable.md
   - Examples: examples.md
 
 markdown_extensions:

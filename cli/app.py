@@ -37,6 +37,7 @@ def _register() -> None:
         commands_bench,
         commands_eval,
         commands_export,
+        commands_fit,
         commands_report,
         commands_sim,
         commands_train,
@@ -47,6 +48,7 @@ def _register() -> None:
     commands_eval.register(app)
     commands_report.register(app)
     commands_bench.register(app)
+    commands_fit.register(app)
     commands_export.register(app)
 
 
