@@ -36,6 +36,7 @@ nav:
       - Training: training.md
       - Evaluation: evaluation.md
       - Performance: performance.md
+      - Results: results.md
   - Reference:
       - CLI: cli.md
       - Configuration keys: config.md
