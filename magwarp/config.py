@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import math
 import types
 import typing
 from dataclasses import dataclass, field
@@ -296,3 +297,26 @@ def describe(cls: type, prefix: str = "") -> list[tuple[str, str, str, str]]:
             tname = getattr(ann, "__name__", str(ann)).replace("typing.", "")
             rows.append((f"{prefix}{name}", tname, repr(value), docs.get(name, "")))
     return rows
+
+
+def patch_rects(spec: str) -> list[tuple[float, float, float, float]]:
+    """Rectangles ``(x0, y0, x1, y1)`` [m] of a patch spec ``x0:y0:x1:y1[,...]``
+    (``adhesion.patches``, ``--patches``), corners sorted, each finite with a positive area.
+
+    Lives here, beside the setting, so that ``magwarp scene`` parses it without the env."""
+    rects = []
+    for item in filter(None, (s.strip() for s in spec.split(","))):
+        parts = item.split(":")
+        if len(parts) != 4:
+            raise ConfigError(f"patch {item!r}: expected x0:y0:x1:y1 in metres")
+        try:
+            x0, y0, x1, y1 = (float(p) for p in parts)
+        except ValueError:
+            raise ConfigError(f"patch {item!r}: expected numbers") from None
+        if not all(math.isfinite(v) for v in (x0, y0, x1, y1)):
+            raise ConfigError(f"--patches {spec!r}: coordinates must be finite")
+        x0, x1, y0, y1 = min(x0, x1), max(x0, x1), min(y0, y1), max(y0, y1)
+        if x1 <= x0 or y1 <= y0:
+            raise ConfigError(f"--patches {spec!r}: a rectangle has zero area")
+        rects.append((x0, y0, x1, y1))
+    return rects

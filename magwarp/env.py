@@ -22,7 +22,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from magwarp.config import EnvConfig
+from magwarp.config import EnvConfig, patch_rects
 from magwarp.errors import ConfigError, DeviceError
 from magwarp.kernels import adhesion as kadh
 from magwarp.kernels import commands as kcmd
@@ -66,18 +66,8 @@ def _choice(table: dict[str, int], value: str, key: str) -> int:
 
 
 def parse_patches(spec: str) -> np.ndarray:
-    """Rectangles ``x0:y0:x1:y1[,...]`` [m] -> (P, 4) float32 array (corners sorted)."""
-    rows = []
-    for item in filter(None, (s.strip() for s in spec.split(","))):
-        parts = item.split(":")
-        if len(parts) != 4:
-            raise ConfigError(f"patch {item!r}: expected x0:y0:x1:y1 in metres")
-        try:
-            x0, y0, x1, y1 = (float(p) for p in parts)
-        except ValueError:
-            raise ConfigError(f"patch {item!r}: expected numbers") from None
-        rows.append([min(x0, x1), min(y0, y1), max(x0, x1), max(y0, y1)])
-    return np.asarray(rows, dtype=np.float32).reshape(-1, 4)
+    """Rectangles ``x0:y0:x1:y1[,...]`` [m] -> (P, 4) float32 array (:func:`patch_rects`)."""
+    return np.asarray(patch_rects(spec), dtype=np.float32).reshape(-1, 4)
 
 
 def adhesion_config(cfg: EnvConfig) -> ref_adh.AdhesionConfig:

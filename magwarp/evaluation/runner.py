@@ -40,7 +40,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from magwarp.config import AdhesionSettings, EnvConfig, apply_overrides, to_dict
+from magwarp.config import AdhesionSettings, EnvConfig, apply_overrides, patch_rects, to_dict
 from magwarp.errors import ConfigError, DeviceError, MagwarpError
 from magwarp.evaluation.metrics import EpisodeLog, summarize
 
@@ -110,29 +110,6 @@ def parse_float_list(text: str, option: str, lo: float, hi: float) -> tuple[floa
             raise ConfigError(f"{option}: {s} is outside [{lo:g}, {hi:g}]")
         out.append(v)
     return tuple(out)
-
-
-def patch_rects(spec: str) -> list[tuple[float, float, float, float]]:
-    """Rectangles ``(x0, y0, x1, y1)`` of a ``--patches`` spec, corners sorted as
-    :func:`magwarp.env.parse_patches` sorts them, each finite with a positive area.
-
-    Parsed here, without importing the env (``magwarp scene`` needs no simulator)."""
-    rects = []
-    for item in filter(None, (s.strip() for s in spec.split(","))):
-        parts = item.split(":")
-        if len(parts) != 4:
-            raise ConfigError(f"patch {item!r}: expected x0:y0:x1:y1 in metres")
-        try:
-            x0, y0, x1, y1 = (float(p) for p in parts)
-        except ValueError:
-            raise ConfigError(f"patch {item!r}: expected numbers") from None
-        if not all(math.isfinite(v) for v in (x0, y0, x1, y1)):
-            raise ConfigError(f"--patches {spec!r}: coordinates must be finite")
-        x0, x1, y0, y1 = min(x0, x1), max(x0, x1), min(y0, y1), max(y0, y1)
-        if x1 <= x0 or y1 <= y0:
-            raise ConfigError(f"--patches {spec!r}: a rectangle has zero area")
-        rects.append((x0, y0, x1, y1))
-    return rects
 
 
 def check_patches(spec: str) -> str:
