@@ -42,6 +42,7 @@ nav:
       - Configuration keys: config.md
       - Kernels API: api.md
   - Beyond the paper:
+      - MPC baseline: mpc.md
       - Export and deploy: export.md
       - USD scenes and recordings: usd.md
       - Distributed training: distributed.md
