@@ -253,6 +253,7 @@ def _rewards_kernel(
     coeff_array: wp.array(dtype=Any),
     use_coeff_array: int,
     literal: int,
+    magnet_clock: int,
     base_lin_vel: wp.array(dtype=Any),
     base_ang_vel: wp.array(dtype=Any),
     base_up: wp.array(dtype=Any),
@@ -312,7 +313,12 @@ def _rewards_kernel(
             fs += fv[0] * fv[0] + fv[1] * fv[1]
         else:
             fc += (pdes - pz) * (pdes - pz) * _abs_pow(fv[2], c[_FC_POWER])
-        dm = cf - magnet_act[w, i]
+        tm = cf
+        if magnet_clock != 0:
+            tm = one
+            if swing != 0:
+                tm = zero
+        dm = tm - magnet_act[w, i]
         am += dm * dm
 
     # per-joint terms; the loop is unrolled (static count): Warp's reverse pass of a
@@ -488,6 +494,7 @@ def compute_rewards(
             coeffs,
             int(coeffs is not None),
             1 if params.literal_reading else 0,
+            1 if params.magnet_clock else 0,
             base_lin_vel,
             base_ang_vel,
             base_up,

@@ -119,6 +119,10 @@ class ObservationSettings:
 class RewardSettings:
     variant: str = "default"
     """default (documented working scales) or literal (the paper's printed constants)."""
+    magnet_target: str = "auto"
+    """c_i of R_am: clock (1 outside the leg's swing window, the Phase-1 text), contact (the
+    foot touches the surface, Table II as printed) or auto (the variant's: default clock,
+    literal contact). docs/rewards.md."""
 
 
 @dataclass(frozen=True)

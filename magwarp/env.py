@@ -276,7 +276,15 @@ class ClimbEnv:
         variant = cfg.reward.variant
         if variant not in ("default", "literal"):
             raise ConfigError(f"reward.variant must be default or literal, got {variant!r}")
-        return RewardParams.from_variant(variant)
+        params = RewardParams.from_variant(variant)
+        target = cfg.reward.magnet_target
+        if target not in ("auto", "clock", "contact"):
+            raise ConfigError(
+                f"reward.magnet_target must be auto, clock or contact, got {target!r}"
+            )
+        if target != "auto":
+            params = dataclasses.replace(params, magnet_target=target)
+        return params
 
     def _build_sim(self) -> None:
         sim, rp = self.cfg.sim, self.robot

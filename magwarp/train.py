@@ -104,6 +104,9 @@ class PPOSettings:
     """Initial action std of the 4 magnet commands."""
     magnet_mean_init: float = 0.5
     """Initial bias of the magnet outputs (0.5 = on half the time)."""
+    magnet_max_std: float | None = None
+    """Cap of the magnet commands' std (None: none). Evaluation uses the mean; a wide magnet
+    std lets training rely on noise to release a held foot (docs/training.md)."""
     normalize_observations: bool = True
     normalizer_clip: float = 5.0
     normalizer_update_until: int | None = None
@@ -380,6 +383,13 @@ def validate(cfg: TrainConfig) -> None:
     dev = cfg.env.device
     if not (dev == "cpu" or dev.startswith("cuda")):
         raise DeviceError(f"unknown device {dev!r} (use cpu or cuda)")
+    rw = cfg.env.reward
+    if rw.variant not in ("default", "literal"):
+        raise ConfigError(f"env.reward.variant must be default or literal, got {rw.variant!r}")
+    if rw.magnet_target not in ("auto", "clock", "contact"):
+        raise ConfigError(
+            f"env.reward.magnet_target must be auto, clock or contact, got {rw.magnet_target!r}"
+        )
     cfg.ppo.to_ppo_config()
 
 

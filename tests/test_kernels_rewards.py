@@ -135,6 +135,9 @@ def test_params_constructors():
     assert RewardParams.from_variant("literal") == lit
     with pytest.raises(ValueError):
         RewardParams(variant="paper")
+    assert RewardParams().magnet_target == "clock" and lit.magnet_target == "contact"
+    with pytest.raises(ValueError, match="magnet_target"):
+        RewardParams(magnet_target="schedule")
 
 
 # --------------------------------------------------------------------------- twin
@@ -160,6 +163,42 @@ def test_kernel_matches_twin(variant: str, scale: float):
     if scale < 1.0:
         # the small-motion draw must exercise the total, not just underflow to 0
         assert np.median(fr) > 0.05
+
+
+@pytest.mark.parametrize("variant", ["default", "literal"])
+@pytest.mark.parametrize("target", ["contact", "clock"])
+def test_magnet_target_kernel_matches_twin(variant: str, target: str):
+    """Both readings of R_am's c_i, under both variants, on random inputs."""
+    rng = np.random.default_rng(11)
+    p = dataclasses.replace(VARIANTS[variant], magnet_target=target)
+    d = random_inputs(rng, 400, 0.05)
+    tk, _, rk = run_kernel(d, p)
+    tr, _, rr = run_ref(d, p)
+    np.testing.assert_allclose(tk[:, IDX["am"]], tr[:, IDX["am"]], rtol=2e-5, atol=2e-5)
+    np.testing.assert_allclose(rk, rr, rtol=1e-4, atol=1e-5)
+    c = ref.magnet_target(d["phase"], d["contact"], d["command"], p)
+    want = p.am_scale * ((c - d["magnet_act"]) ** 2).sum(1)
+    np.testing.assert_allclose(tk[:, IDX["am"]], want, rtol=1e-5, atol=1e-6)
+
+
+def test_magnet_target_clock_penalizes_a_held_foot_in_swing():
+    """A foot in its swing window that keeps its magnet ON and stays on the wall: the printed
+    reading (c = contact) does not penalize it, the clock reading does; in stance both agree.
+    """
+    phase = [[0.3, np.pi, np.pi, np.pi]]  # leg 0 in its swing window (0, pi/2)
+    d = one_world(phase=phase, command=[[0.3, 0.0, 0.0]], magnet_act=np.ones((1, 4)))
+    p = RewardParams.default()
+    contact = dataclasses.replace(p, magnet_target="contact")
+    t_clock, _, _ = run_kernel(d, p)
+    t_contact, _, _ = run_kernel(d, contact)
+    assert t_contact[0, IDX["am"]] == 0.0
+    assert t_clock[0, IDX["am"]] == pytest.approx(p.am_scale)  # (0 - 1)^2 on leg 0 only
+    released = dict(d, magnet_act=np.array([[0.0, 1.0, 1.0, 1.0]]))
+    assert run_kernel(released, p)[0][0, IDX["am"]] == 0.0
+    assert run_kernel(released, contact)[0][0, IDX["am"]] == pytest.approx(p.am_scale)
+    # the standing command has no swing window in the default variant: all targets are 1
+    standing = dict(d, command=np.zeros((1, 3)))
+    assert run_kernel(standing, p)[0][0, IDX["am"]] == 0.0
 
 
 def test_per_term_functions_are_the_columns():
@@ -372,11 +411,12 @@ def test_larger_penalty_never_raises_default_total():
         "qd": lambda x: 2.0 * x,
         "qdd": lambda x: 2.0 * x,
         "base_ang_vel": lambda x: x * [2.0, 2.0, 1.0],
-        "magnet_act": lambda x: np.where(d["contact"] != 0, x - 0.5, x + 0.5),
     }
     for p, must_hold in ((RewardParams.default(), True), (RewardParams.literal(), False)):
         _, _, r0 = run_kernel(d, p)
         raised = False
+        target = ref.magnet_target(d["phase"], d["contact"], d["command"], p)
+        growth["magnet_act"] = lambda x, t=target: np.where(t != 0, x - 0.5, x + 0.5)
         for name, grow in growth.items():
             d1 = dict(d, **{name: grow(np.asarray(d[name]))})
             _, _, r1 = run_kernel(d1, p)

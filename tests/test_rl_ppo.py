@@ -238,6 +238,28 @@ def test_policy_wiring():
     torch.testing.assert_close(out.estimate[:, 7:], out.contact_prob)
 
 
+def test_magnet_max_std_caps_only_the_magnet_std():
+    ac = ActorCritic(8, 3, actor_hidden=(16,), critic_hidden=(16,), init_std=0.3,
+                     magnet_init_std=0.5, magnet_max_std=0.2)  # fmt: skip
+    x = torch.randn(4, 8)
+    _, std = ac.distribution(x)
+    torch.testing.assert_close(std[:, :12], torch.full((4, 12), 0.3))
+    torch.testing.assert_close(std[:, 12:], torch.full((4, 4), 0.2))
+    # above the cap the magnet std has no gradient (entropy cannot push it up); joints do
+    ActorCritic.entropy(std).sum().backward()
+    assert torch.all(ac.log_std.grad[12:] == 0) and torch.all(ac.log_std.grad[:12] > 0)
+    # below the cap the parameter acts as usual
+    with torch.no_grad():
+        ac.log_std[12:] = math.log(0.1)
+    torch.testing.assert_close(ac.distribution(x)[1][:, 12:], torch.full((4, 4), 0.1))
+    uncapped = ActorCritic(8, 3, actor_hidden=(16,), critic_hidden=(16,), magnet_init_std=0.5)
+    torch.testing.assert_close(uncapped.distribution(x)[1][:, 12:], torch.full((4, 4), 0.5))
+    with pytest.raises(ValueError, match="magnet_max_std"):
+        PPOConfig(magnet_max_std=0.0)
+    runner_policy = ConcurrentPolicy(6, 3, 2, **SMALL, magnet_init_std=0.5, magnet_max_std=0.25)
+    assert runner_policy.actor_critic.magnet_max_std == 0.25
+
+
 def test_actor_input_matches_observation_layout():
     from magwarp.kernels.reference.observations import observation_layout
 

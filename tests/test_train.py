@@ -274,6 +274,15 @@ def test_options_and_set_overrides():
         resolve_config(TrainOptions(preset="smoke", overrides=("ppo.actor_hidden=a,b",)))
     with pytest.raises(ConfigError, match="schedule"):
         resolve_config(TrainOptions(preset="smoke", overrides=("ppo.schedule=cosine",)))
+    _, cfg = resolve_config(TrainOptions(preset="smoke", overrides=(
+        "ppo.magnet_max_std=0.2", "env.reward.magnet_target=contact")))  # fmt: skip
+    assert cfg.ppo.to_ppo_config().magnet_max_std == 0.2
+    assert cfg.env.reward.magnet_target == "contact"
+    assert resolve_config(TrainOptions(preset="smoke"))[1].ppo.magnet_max_std is None
+    with pytest.raises(ConfigError, match="magnet_target"):
+        resolve_config(TrainOptions(preset="smoke", overrides=("env.reward.magnet_target=x",)))
+    with pytest.raises(ConfigError, match="magnet_max_std"):
+        resolve_config(TrainOptions(preset="smoke", overrides=("ppo.magnet_max_std=-1",)))
 
 
 def test_ppo_settings_mirror_ppoconfig():

@@ -59,6 +59,10 @@ NUM_TERMS = len(REWARD_TERMS)
 
 VARIANTS: tuple[str, ...] = ("default", "literal")
 
+MAGNET_TARGETS: tuple[str, ...] = ("contact", "clock")
+"""Readings of c_i in R_am: the simulator's contact flag (Table II as printed) or the gait
+clock's stance indicator (the Phase-1 text: magnets OFF in swing, ON in stance)."""
+
 TWO_PI = np.float32(2.0 * np.pi)
 HALF_PI = np.float32(0.5 * np.pi)
 
@@ -118,6 +122,10 @@ class RewardParams:
     """[s/m] R_bm coefficient of |v_z|."""
     am_scale: float = 0.5
     """R_am: sum_i (c_i - a_magnet,i)^2."""
+    magnet_target: str = "clock"
+    """c_i of R_am: 'clock' = 1 outside leg i's swing window (default) or 'contact' = the
+    foot touches the surface (as printed; on a wall it rewards never releasing a held
+    foot, docs/rewards.md)."""
     # total and schedules
     penalty_k: float = 0.2
     """R = P exp(-penalty_k * sum penalties)."""
@@ -131,6 +139,15 @@ class RewardParams:
     def __post_init__(self) -> None:
         if self.variant not in VARIANTS:
             raise ValueError(f"reward variant must be one of {VARIANTS}, got {self.variant!r}")
+        if self.magnet_target not in MAGNET_TARGETS:
+            raise ValueError(
+                f"reward magnet_target must be one of {MAGNET_TARGETS}, got {self.magnet_target!r}"
+            )
+
+    @property
+    def magnet_clock(self) -> bool:
+        """True when R_am's target is the gait clock's stance indicator."""
+        return self.magnet_target == "clock"
 
     @property
     def literal_reading(self) -> bool:
@@ -161,6 +178,7 @@ class RewardParams:
             bm_w_k=0.5,
             bm_v_k=0.2,
             am_scale=0.15,
+            magnet_target="contact",
         )
 
     @classmethod
@@ -423,11 +441,32 @@ def r_base_motion(
     return params.bm_scale * (1.0 - np.exp(-(params.bm_w_k * w2 + params.bm_v_k * vz)))
 
 
-def r_action_magnet(
-    magnet_act: np.ndarray, contact: np.ndarray, params: RewardParams
+def magnet_target(
+    phase: np.ndarray, contact: np.ndarray, command: np.ndarray, params: RewardParams
 ) -> np.ndarray:
-    """R_am = scale * sum_i (c_i - a_magnet,i)^2; a_magnet the raw magnet outputs (W, 4)."""
-    c = (np.asarray(contact) != 0).astype(np.float32)
+    """(W, 4) float32 c_i of R_am: contact flag, or 1 outside the swing window ('clock')."""
+    if params.magnet_clock:
+        return (~swing_mask(phase, command, params)).astype(np.float32)
+    return (np.asarray(contact) != 0).astype(np.float32)
+
+
+def r_action_magnet(
+    magnet_act: np.ndarray,
+    contact: np.ndarray,
+    params: RewardParams,
+    phase: np.ndarray | None = None,
+    command: np.ndarray | None = None,
+) -> np.ndarray:
+    """R_am = scale * sum_i (c_i - a_magnet,i)^2; a_magnet the raw magnet outputs (W, 4).
+
+    c_i per ``params.magnet_target``; the 'clock' reading needs ``phase`` and ``command``.
+    """
+    if params.magnet_clock:
+        if phase is None or command is None:
+            raise ValueError("magnet_target 'clock' needs the gait phase and the command")
+        c = magnet_target(phase, contact, command, params)
+    else:
+        c = (np.asarray(contact) != 0).astype(np.float32)
     d = c - _f32(magnet_act)
     return params.am_scale * np.sum(d * d, axis=1)
 
@@ -496,7 +535,7 @@ def compute_rewards_ref(
         "as1": r_action_smooth1(act, act_prev, s, p),
         "as2": r_action_smooth2(act, act_prev, act_prev2, s, p),
         "bm": r_base_motion(base_lin_vel, base_ang_vel, p),
-        "am": r_action_magnet(magnet_act, contact, p),
+        "am": r_action_magnet(magnet_act, contact, p, phase, command),
     }
     terms = np.stack([np.asarray(cols[n], dtype=np.float64) for n in REWARD_TERMS], axis=1)
     factor, total = combine_terms(terms, p)

@@ -17,7 +17,8 @@ Actions are 12 joint actions then 4 magnet commands, all raw Gaussian samples. T
 turns a magnet on when its raw command is >= 0.5 (paper Eq. magnet activation); the
 policy's log-probability and entropy cover all 16 dimensions (a continuous relaxation of
 the on/off choice). The magnet means start at 0.5 (an undecided magnet) and their std at
-``magnet_init_std``.
+``magnet_init_std``; ``magnet_max_std`` (optional) caps that std, so that the deterministic
+action (the mean, used in evaluation) and the sampled one decide alike (docs/training.md).
 """
 
 from __future__ import annotations
@@ -68,6 +69,8 @@ class ActorCritic(nn.Module):
         init_std: initial std of the joint actions.
         magnet_init_std: initial std of the magnet commands.
         magnet_mean_init: initial mean (output-layer bias) of the magnet commands.
+        magnet_max_std: upper bound of the magnet commands' std (None: unbounded). The
+            parameter is left as it is; the distribution clamps it (zero gradient above).
     """
 
     def __init__(
@@ -81,10 +84,14 @@ class ActorCritic(nn.Module):
         num_magnets: int = NUM_MAGNET_ACTIONS,
         magnet_init_std: float = 1.0,
         magnet_mean_init: float = MAGNET_THRESHOLD,
+        magnet_max_std: float | None = None,
     ):
         super().__init__()
+        if magnet_max_std is not None and not magnet_max_std > 0.0:
+            raise ValueError(f"magnet_max_std must be > 0, got {magnet_max_std}")
         self.num_actions = int(num_actions)
         self.num_magnets = int(num_magnets)
+        self.magnet_max_std = None if magnet_max_std is None else float(magnet_max_std)
         self.actor = mlp(actor_obs_dim, actor_hidden, num_actions, out_gain=0.01)
         self.critic = mlp(actor_obs_dim + privileged_dim, critic_hidden, 1, out_gain=1.0)
         log_std = torch.full((num_actions,), math.log(init_std))
@@ -97,7 +104,11 @@ class ActorCritic(nn.Module):
     def distribution(self, actor_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(mean, std), each (N, num_actions)."""
         mean = self.actor(actor_obs)
-        return mean, torch.exp(self.log_std).expand_as(mean)
+        std = torch.exp(self.log_std)
+        m = self.num_magnets
+        if self.magnet_max_std is not None and m:
+            std = torch.cat([std[:-m], std[-m:].clamp(max=self.magnet_max_std)])
+        return mean, std.expand_as(mean)
 
     def value(self, actor_obs: torch.Tensor, privileged_n: torch.Tensor) -> torch.Tensor:
         """(N,) state value from the actor input and the normalized privileged state."""
@@ -172,6 +183,7 @@ class ConcurrentPolicy(nn.Module):
         magnet_mean_init: float = MAGNET_THRESHOLD,
         normalize: bool = True,
         normalizer_clip: float = 5.0,
+        magnet_max_std: float | None = None,
     ):
         super().__init__()
         if not 0 <= estimator_offset <= obs_dim:
@@ -188,7 +200,7 @@ class ConcurrentPolicy(nn.Module):
         self.estimator = Estimator(obs_dim, estimator_hidden)
         self.actor_critic = ActorCritic(
             self.actor_obs_dim, privileged_dim, num_actions, actor_hidden, critic_hidden,
-            init_std, num_magnets, magnet_init_std, magnet_mean_init,
+            init_std, num_magnets, magnet_init_std, magnet_mean_init, magnet_max_std,
         )  # fmt: skip
 
     def actor_input(self, obs_n: torch.Tensor, estimate: torch.Tensor) -> torch.Tensor:

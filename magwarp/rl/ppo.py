@@ -59,6 +59,7 @@ class PPOConfig:
     init_std: float = 0.3  # joint actions; see docs/training.md for why not 1.0
     magnet_init_std: float = 0.5
     magnet_mean_init: float = 0.5
+    magnet_max_std: float | None = None  # cap of the magnet commands' std (None: none)
     # observation normalization
     normalize_observations: bool = True
     normalizer_clip: float = 5.0
@@ -74,6 +75,8 @@ class PPOConfig:
                 "advantage_normalization must be 'rollout', 'minibatch' or 'none', "
                 f"got {self.advantage_normalization!r}"
             )
+        if self.magnet_max_std is not None and not self.magnet_max_std > 0.0:
+            raise ValueError(f"magnet_max_std must be > 0, got {self.magnet_max_std}")
         if self.num_steps_per_env < 1 or self.num_learning_epochs < 1:
             raise ValueError("num_steps_per_env and num_learning_epochs must be >= 1")
 

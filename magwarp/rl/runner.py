@@ -81,7 +81,7 @@ class OnPolicyRunner:
                 obs_dim, priv_dim, int(env.estimator_offset), self.num_actions,
                 cfg.actor_hidden, cfg.critic_hidden, cfg.estimator_hidden, cfg.init_std,
                 cfg.magnet_init_std, cfg.magnet_mean_init, cfg.normalize_observations,
-                cfg.normalizer_clip,
+                cfg.normalizer_clip, cfg.magnet_max_std,
             ).to(self.device)  # fmt: skip
         self.action_generator = torch.Generator(device=self.device)
         self.action_generator.manual_seed(self.seed)
