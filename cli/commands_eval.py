@@ -87,6 +87,14 @@ def evaluate(
             "body transforms and each foot's EPM state as time samples.",
         ),
     ] = None,
+    magnets: Annotated[
+        str,
+        typer.Option(
+            metavar="SOURCE",
+            help="Who commands the magnets: controller (its own outputs) or clock (OFF in "
+            "each leg's swing window of the gait clock, ON otherwise; a diagnostic).",
+        ),
+    ] = "controller",
 ) -> None:
     """Evaluate a controller: velocity RMSE, early termination, walking time, retention and
     recovery rate (dT = 1.2, 2.4, 3.6 s) over N episodes, with the realistic adhesion model.
@@ -103,7 +111,7 @@ def evaluate(
         patches=patches, device=device, worlds=worlds, seed=seed,
         overrides=tuple(set_ or ()), label=label, controller=controller, policy=policy,
         trace=None if trace is None else str(trace),
-        record=None if record is None else str(record),
+        record=None if record is None else str(record), magnets=magnets,
     )  # fmt: skip
     err = Console(stderr=True, highlight=False)
     doc = evaluate(opts, note=lambda msg: err.print(f"magwarp: {msg}", soft_wrap=True))

@@ -188,11 +188,17 @@ def scaled_curriculum(
     )
 
 
+# cap of the magnet commands' std in the training presets: with the shipped policy's first
+# 585 iterations (no cap, std 0.3-0.4) training released feet by noise that evaluation
+# (the mean) never reproduces; 0.1 makes training see the deterministic behaviour
+MAGNET_MAX_STD = 0.1
+
+
 def _paper() -> TrainConfig:
     """The paper's breakpoints (CurriculumSettings defaults), 4096 worlds, 35 000 iterations."""
     return TrainConfig(
         env=EnvConfig(num_worlds=4096, device="cuda"),
-        ppo=PPOSettings(),
+        ppo=PPOSettings(magnet_max_std=MAGNET_MAX_STD),
         run=RunSettings(iterations=35000, checkpoint_every=500),
     )
 
@@ -213,7 +219,7 @@ def _gpu() -> TrainConfig:
     total = cur.p_start + cur.p_ramp + GPU_HOLD
     return TrainConfig(
         env=EnvConfig(num_worlds=GPU_WORLDS, device="cuda", curriculum=cur),
-        ppo=PPOSettings(num_steps_per_env=24),
+        ppo=PPOSettings(num_steps_per_env=24, magnet_max_std=MAGNET_MAX_STD),
         run=RunSettings(iterations=total, checkpoint_every=50),
     )
 

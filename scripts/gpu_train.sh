@@ -1,10 +1,11 @@
 #!/usr/bin/env bash
 # One bounded training call on a lent CUDA host (after the .gpuwheels chunks are installed).
 #   NAME=full ITERS=N [PRESET=gpu] [EXTRA="--no-probabilistic ..."] [TRAIN_TIMEOUT=s] \
-#     bash scripts/gpu_train.sh
+#     [KEEP="iter_000450.pt ..."] bash scripts/gpu_train.sh
 # Resumes from $CACHE/run_$NAME.tgz when it is carried (the run folder of the previous
 # call), else starts fresh. Writes $OUT/run_$NAME.tgz (config, metrics.csv, events,
-# checkpoints/last.pt only), $OUT/train_$NAME.log and $OUT/warpcache.tgz.
+# checkpoints/last.pt and the numbered checkpoints named in KEEP), $OUT/train_$NAME.log and
+# $OUT/warpcache.tgz.
 set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 export WARP_CACHE_PATH="${WARP_CACHE_PATH:-/tmp/warpcache}"
@@ -23,6 +24,9 @@ fi
 timeout -s INT -k 40 "${TRAIN_TIMEOUT:-420}" python -m magwarp.cli train "${args[@]}" ${EXTRA:-} 2>&1 \
   | grep -v "^Module\|linesearch\|warn_overflow" | tail -60 > "$OUT/train_$NAME.log"
 tail -5 "$OUT/train_$NAME.log"
-(cd /tmp && tar czf "$OUT/run_$NAME.tgz" --exclude='iter_*.pt' "run_$NAME")
+files=$(cd /tmp && find "run_$NAME" -type f ! -name 'iter_*.pt')
+for k in ${KEEP:-}; do [ -f "$RUN/checkpoints/$k" ] && files="$files run_$NAME/checkpoints/$k"; done
+# shellcheck disable=SC2086
+(cd /tmp && tar czf "$OUT/run_$NAME.tgz" $files)
 tar czf "$OUT/warpcache.tgz" -C "$WARP_CACHE_PATH" . 2>/dev/null
 ls -la "$OUT"

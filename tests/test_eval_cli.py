@@ -108,6 +108,7 @@ def test_markdown_output(hold_run):
         (["--controller", "hold", "--episodes", "0"], "--episodes"),
         (["--controller", "hold", "--horizon", "1.013"], "control steps"),
         (["--controller", "hold", "--device", "tpu"], "unknown device"),
+        (["--controller", "hold", "--magnets", "sky"], "--magnets"),
     ],
 )
 def test_bad_input_is_one_line_with_exit_2(args, needle, capsys):
@@ -165,3 +166,57 @@ def test_policy_checkpoint_runs_through_the_same_command(tmp_path):
     (r,) = doc["results"]
     assert r["episodes"] == 2 and r["p_attach"] == 0.85
     assert 0.0 < r["avg_walking_time"]["mean"] <= 0.2 + 1e-9
+
+
+def test_clock_magnets_replace_only_the_magnet_commands():
+    import numpy as np
+    import torch
+    import warp as wp
+
+    from magwarp.evaluation.runner import ClockMagnets
+
+    swing = np.array([[1, 0, 0, 0], [0, 0, 1, 0], [0, 0, 0, 0]], dtype=np.int32)
+
+    class Env:
+        class buf:  # mimics ClimbEnv.buf
+            pass
+
+    env = Env()
+    env.buf.swing = wp.array(swing, dtype=wp.int32, device="cpu")
+
+    class Inner:
+        name, standing, default_label = "policy", False, "full"
+
+        def base_env_config(self):
+            return None
+
+        def bind(self, env):
+            self.bound = True
+
+        def describe(self):
+            return {"policy": "x.pt"}
+
+        def act(self, env):
+            return torch.full((3, 16), 0.7), torch.full((3, 4), 0.9)
+
+    inner = Inner()
+    c = ClockMagnets(inner)
+    c.bind(env)
+    actions, prob = c.act(env)
+    assert inner.bound and c.default_label == "full + clock magnets"
+    torch.testing.assert_close(actions[:, :12], torch.full((3, 12), 0.7))
+    torch.testing.assert_close(actions[:, 12:], torch.from_numpy(1.0 - swing).float())
+    torch.testing.assert_close(prob, torch.full((3, 4), 0.9))
+    assert c.describe() == {"policy": "x.pt", "magnets": "clock"}
+
+
+def test_policy_with_clock_magnets_end_to_end(tmp_path):
+    ckpt = _toy_checkpoint(tmp_path / "toy.pt")
+    out = tmp_path / "clock.json"
+    _main([
+        "eval", "--policy", str(ckpt), "--episodes", "2", "--horizon", "0.2",
+        "--p-attach", "1.0", "--magnets", "clock", "--json", str(out),
+    ])  # fmt: skip
+    doc = _strict_loads(out.read_text())
+    check_schema(doc)
+    assert doc["label"] == "full + clock magnets" and doc["config"]["magnets"] == "clock"

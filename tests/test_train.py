@@ -221,6 +221,7 @@ def test_presets_breakpoints():
     assert g.p_start + g.p_ramp < gpu.run.iterations  # a hold at p_final
     assert 500 <= gpu.run.iterations <= 1000  # ~20 min of one H100 (docs/training.md)
     assert gpu.env.num_worlds == 2048 and gpu.ppo.num_steps_per_env == 24
+    assert gpu.ppo.magnet_max_std == preset_config("paper").ppo.magnet_max_std == 0.1
     # kappa reaches the paper's value at the end of the theta ramp
     sp = CurriculumSchedule(kappa_start=paper.flat_end)
     sg = CurriculumSchedule(kappa_base=g.kappa_base, kappa_start=g.flat_end)
@@ -279,6 +280,8 @@ def test_options_and_set_overrides():
     assert cfg.ppo.to_ppo_config().magnet_max_std == 0.2
     assert cfg.env.reward.magnet_target == "contact"
     assert resolve_config(TrainOptions(preset="smoke"))[1].ppo.magnet_max_std is None
+    assert resolve_config(TrainOptions(preset="gpu", overrides=(
+        "ppo.magnet_max_std=none",)))[1].ppo.magnet_max_std is None  # fmt: skip
     with pytest.raises(ConfigError, match="magnet_target"):
         resolve_config(TrainOptions(preset="smoke", overrides=("env.reward.magnet_target=x",)))
     with pytest.raises(ConfigError, match="magnet_max_std"):

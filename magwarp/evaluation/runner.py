@@ -84,6 +84,10 @@ class EvalOptions:
     """Path of the per-leg trace of world 0's first episode of the first condition."""
     record: str | None = None
     """Path of the USD recording of the same episode (``.usd``, ``.usda`` or ``.usdc``)."""
+    magnets: str = "controller"
+    """Who commands the magnets: ``controller`` (its own outputs) or ``clock`` (ON outside
+    each leg's swing window of the gait clock, OFF in it: a diagnostic that separates the
+    controller's legs from its magnet timing)."""
 
     @property
     def num_worlds(self) -> int:
@@ -147,6 +151,10 @@ def validate(opts: EvalOptions) -> None:
             )
         if key in PINNED_KEYS:
             raise ConfigError(f"--set {key}: set by {PINNED_KEYS[key]}, not by --set")
+    if opts.magnets not in MAGNET_SOURCES:
+        raise ConfigError(
+            f"--magnets must be one of {', '.join(MAGNET_SOURCES)}, got {opts.magnets!r}"
+        )
     if opts.record is not None:
         from magwarp.usd.scene import check_usd_path, require_pxr
 
@@ -271,6 +279,43 @@ class PolicyController:
 
     def act(self, env):
         return self.policy.act_inference(env.obs)
+
+
+MAGNET_SOURCES = ("controller", "clock")
+
+
+class ClockMagnets:
+    """Wraps a controller: its joint actions, magnet commands from the gait clock.
+
+    The magnet command of leg i is 0 while the env's clock has the leg in its swing window
+    and 1 otherwise (the env's own ``swing`` flags of the last step; standing command: all
+    1). Everything else (contact probability, feed-forward torques) is the controller's.
+    """
+
+    def __init__(self, inner: Controller):
+        self.inner = inner
+        self.name = inner.name
+        self.standing = inner.standing
+        self.default_label = f"{getattr(inner, 'default_label', inner.name)} + clock magnets"
+        self._swing = None
+
+    def base_env_config(self) -> EnvConfig:
+        return self.inner.base_env_config()
+
+    def bind(self, env) -> None:
+        import warp as wp
+
+        self.inner.bind(env)
+        self._swing = wp.to_torch(env.buf.swing)
+
+    def describe(self) -> dict[str, Any]:
+        return {**self.inner.describe(), "magnets": "clock"}
+
+    def act(self, env):
+        actions, *rest = self.inner.act(env)
+        actions = actions.clone()
+        actions[:, -4:] = (self._swing == 0).to(actions.dtype)
+        return (actions, *rest)
 
 
 def make_controller(controller: str | None, policy: str | None) -> Controller:
@@ -473,6 +518,8 @@ def evaluate(opts: EvalOptions, note: Callable[[str], None] | None = None) -> di
     validate(opts)
     opts = dataclasses.replace(opts, patches=check_patches(opts.patches))
     controller = make_controller(opts.controller, opts.policy)
+    if opts.magnets == "clock":
+        controller = ClockMagnets(controller)
     conditions = [(th, p) for th in opts.theta_deg for p in opts.p_attach]
     base = controller.base_env_config()
     cfg = eval_env_config(base, opts, controller.standing, *conditions[0])
@@ -526,6 +573,7 @@ def evaluate(opts: EvalOptions, note: Callable[[str], None] | None = None) -> di
         "patches": opts.patches,
         "set": list(opts.overrides),
         "standing_command": controller.standing,
+        "magnets": opts.magnets,
         "control_dt": env.control_dt,
         **controller.describe(),
         "magwarp_version": __version__,
@@ -542,6 +590,7 @@ def evaluate(opts: EvalOptions, note: Callable[[str], None] | None = None) -> di
 
 __all__ = [
     "PINNED_KEYS",
+    "ClockMagnets",
     "Controller",
     "EvalOptions",
     "HoldController",
