@@ -288,6 +288,19 @@ def test_options_and_set_overrides():
         resolve_config(TrainOptions(preset="smoke", overrides=("ppo.magnet_max_std=-1",)))
 
 
+def test_saved_config_without_newer_fields_takes_their_defaults():
+    import json
+
+    from magwarp.config import to_dict
+    from magwarp.train import config_from_json
+
+    data = to_dict(preset_config("gpu"))
+    del data["ppo"]["magnet_max_std"], data["env"]["reward"]["magnet_target"]
+    cfg = config_from_json(json.dumps(data, default=str))
+    assert cfg.ppo.magnet_max_std is None and cfg.env.reward.magnet_target == "auto"
+    assert cfg.env.num_worlds == 2048  # everything saved is kept
+
+
 def test_ppo_settings_mirror_ppoconfig():
     from magwarp.rl.ppo import PPOConfig
 
