@@ -14,9 +14,12 @@ import math
 import types
 import typing
 from dataclasses import dataclass, field
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from magwarp.errors import ConfigError
+
+if TYPE_CHECKING:
+    from magwarp.kernels.reference.rewards import RewardParams
 
 
 @dataclass(frozen=True)
@@ -123,6 +126,24 @@ class RewardSettings:
     """c_i of R_am: clock (1 outside the leg's swing window, the Phase-1 text), contact (the
     foot touches the surface, Table II as printed) or auto (the variant's: default clock,
     literal contact). docs/rewards.md."""
+
+    def params(self) -> RewardParams:
+        """The kernels' ``RewardParams`` of these settings (ConfigError on a bad name)."""
+        from magwarp.kernels.reference.rewards import MAGNET_TARGETS, VARIANTS, RewardParams
+
+        if self.variant not in VARIANTS:
+            raise ConfigError(
+                f"env.reward.variant must be one of {', '.join(VARIANTS)}, got {self.variant!r}"
+            )
+        if self.magnet_target != "auto" and self.magnet_target not in MAGNET_TARGETS:
+            raise ConfigError(
+                f"env.reward.magnet_target must be auto, {' or '.join(MAGNET_TARGETS)}, "
+                f"got {self.magnet_target!r}"
+            )
+        params = RewardParams.from_variant(self.variant)
+        if self.magnet_target != "auto":
+            params = dataclasses.replace(params, magnet_target=self.magnet_target)
+        return params
 
 
 @dataclass(frozen=True)

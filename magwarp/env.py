@@ -42,7 +42,7 @@ from magwarp.kernels.reference.curriculum import (
 )
 from magwarp.kernels.reference.observations import observation_layout
 from magwarp.kernels.reference.randomization import DOMAIN_UNIFORMS, RandomizationRanges
-from magwarp.kernels.reference.rewards import REWARD_TERMS, RewardParams
+from magwarp.kernels.reference.rewards import REWARD_TERMS
 from magwarp.kernels.reference.termination import CAUSE_NON_FINITE, TerminationParams
 from magwarp.robot import RobotLayout, build_scene, load_params, make_solver
 
@@ -214,7 +214,7 @@ class ClimbEnv:
         self.estimator_offset = self.layout.estimator_offset
         self.adhesion_cfg = adhesion_config(cfg)
         self.schedule = self._schedule(cfg)
-        self.reward_params = self._reward_params(cfg)
+        self.reward_params = cfg.reward.params()
         self.termination_params = TerminationParams()
         self.command_ranges = CommandRanges(
             vx=cfg.commands.vx, vy=cfg.commands.vy, wz=cfg.commands.wz,
@@ -270,21 +270,6 @@ class ClimbEnv:
             smooth_start=c.smooth_start, curriculum=c.curriculum,
             probabilistic=c.probabilistic and cfg.adhesion.mode != "ideal",
         )  # fmt: skip
-
-    @staticmethod
-    def _reward_params(cfg: EnvConfig) -> RewardParams:
-        variant = cfg.reward.variant
-        if variant not in ("default", "literal"):
-            raise ConfigError(f"reward.variant must be default or literal, got {variant!r}")
-        params = RewardParams.from_variant(variant)
-        target = cfg.reward.magnet_target
-        if target not in ("auto", "clock", "contact"):
-            raise ConfigError(
-                f"reward.magnet_target must be auto, clock or contact, got {target!r}"
-            )
-        if target != "auto":
-            params = dataclasses.replace(params, magnet_target=target)
-        return params
 
     def _build_sim(self) -> None:
         sim, rp = self.cfg.sim, self.robot

@@ -389,13 +389,7 @@ def validate(cfg: TrainConfig) -> None:
     dev = cfg.env.device
     if not (dev == "cpu" or dev.startswith("cuda")):
         raise DeviceError(f"unknown device {dev!r} (use cpu or cuda)")
-    rw = cfg.env.reward
-    if rw.variant not in ("default", "literal"):
-        raise ConfigError(f"env.reward.variant must be default or literal, got {rw.variant!r}")
-    if rw.magnet_target not in ("auto", "clock", "contact"):
-        raise ConfigError(
-            f"env.reward.magnet_target must be auto, clock or contact, got {rw.magnet_target!r}"
-        )
+    cfg.env.reward.params()
     cfg.ppo.to_ppo_config()
 
 

@@ -442,7 +442,10 @@ def r_base_motion(
 
 
 def magnet_target(
-    phase: np.ndarray, contact: np.ndarray, command: np.ndarray, params: RewardParams
+    phase: np.ndarray | None,
+    contact: np.ndarray,
+    command: np.ndarray | None,
+    params: RewardParams,
 ) -> np.ndarray:
     """(W, 4) float32 c_i of R_am: contact flag, or 1 outside the swing window ('clock')."""
     if params.magnet_clock:
@@ -461,13 +464,9 @@ def r_action_magnet(
 
     c_i per ``params.magnet_target``; the 'clock' reading needs ``phase`` and ``command``.
     """
-    if params.magnet_clock:
-        if phase is None or command is None:
-            raise ValueError("magnet_target 'clock' needs the gait phase and the command")
-        c = magnet_target(phase, contact, command, params)
-    else:
-        c = (np.asarray(contact) != 0).astype(np.float32)
-    d = c - _f32(magnet_act)
+    if params.magnet_clock and (phase is None or command is None):
+        raise ValueError("magnet_target 'clock' needs the gait phase and the command")
+    d = magnet_target(phase, contact, command, params) - _f32(magnet_act)
     return params.am_scale * np.sum(d * d, axis=1)
 
 

@@ -64,6 +64,10 @@ class NotAvailableError(MagwarpError):
     """A controller kind that this version of magwarp cannot evaluate yet."""
 
 
+MAGNET_SOURCES = ("controller", "clock")
+"""Values of ``--magnets``: the controller's own magnet commands or the gait clock's."""
+
+
 @dataclass(frozen=True)
 class EvalOptions:
     """What ``magwarp eval`` was asked (see cli/commands_eval.py for the meanings)."""
@@ -281,9 +285,6 @@ class PolicyController:
         return self.policy.act_inference(env.obs)
 
 
-MAGNET_SOURCES = ("controller", "clock")
-
-
 class ClockMagnets:
     """Wraps a controller: its joint actions, magnet commands from the gait clock.
 
@@ -296,7 +297,7 @@ class ClockMagnets:
         self.inner = inner
         self.name = inner.name
         self.standing = inner.standing
-        self.default_label = f"{getattr(inner, 'default_label', inner.name)} + clock magnets"
+        self.default_label = f"{inner.default_label} + clock magnets"
         self._swing = None
 
     def base_env_config(self) -> EnvConfig:
