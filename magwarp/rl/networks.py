@@ -92,11 +92,6 @@ class ActorCritic(nn.Module):
         self.num_actions = int(num_actions)
         self.num_magnets = int(num_magnets)
         self.magnet_max_std = None if magnet_max_std is None else float(magnet_max_std)
-        # per-dimension std ceiling (inf for joints); not saved, so checkpoints are unchanged
-        ceiling = torch.full((num_actions,), math.inf)
-        if magnet_max_std is not None and num_magnets:
-            ceiling[-num_magnets:] = float(magnet_max_std)
-        self.register_buffer("std_ceiling", ceiling, persistent=False)
         self.actor = mlp(actor_obs_dim, actor_hidden, num_actions, out_gain=0.01)
         self.critic = mlp(actor_obs_dim + privileged_dim, critic_hidden, 1, out_gain=1.0)
         log_std = torch.full((num_actions,), math.log(init_std))
@@ -110,8 +105,9 @@ class ActorCritic(nn.Module):
         """(mean, std), each (N, num_actions)."""
         mean = self.actor(actor_obs)
         std = torch.exp(self.log_std)
-        if self.magnet_max_std is not None:
-            std = torch.minimum(std, self.std_ceiling)
+        m = self.num_magnets
+        if self.magnet_max_std is not None and m:
+            std = torch.cat([std[:-m], std[-m:].clamp(max=self.magnet_max_std)])
         return mean, std.expand_as(mean)
 
     def value(self, actor_obs: torch.Tensor, privileged_n: torch.Tensor) -> torch.Tensor:
