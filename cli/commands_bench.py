@@ -37,12 +37,20 @@ def bench(
         bool,
         typer.Option(help="(c) samples the policy's Gaussian actions, the load of training."),
     ] = False,
+    policy: Annotated[
+        str | None,
+        typer.Option(
+            metavar="PATH",
+            help="(c) runs this checkpoint (.pt) or pretrained, in the env it was trained in, "
+            "instead of a fresh policy.",
+        ),
+    ] = None,
 ) -> None:
     """Time bare physics, the full env step and env step + policy inference.
 
     For each world count, on one model: (a) solver.step x decimation with fixed targets
     in a captured graph, (b) env.step with fixed actions, (c) env.step fed by a fresh
-    policy's act_inference. Rates are world-steps/s (control steps x worlds) for all
+    policy's act_inference (or --policy). Rates are world-steps/s (control steps x worlds) for all
     three; ratio = env / physics. On CUDA a host-synchronisation check of one step is
     printed too.
     """
@@ -70,11 +78,11 @@ def bench(
             f"{r.env_steps_per_s:>12,.0f} {r.env_policy_steps_per_s:>13,.0f} {r.ratio:>11.3f} "
             f"{r.policy_ms_per_step:>9.2f}"
         )
-        it = r.solver_iterations
+        it, top = r.solver_iterations, r.solver_iterations_max
         if it:
             typer.echo(
-                f"        mean solver iterations at the last substep: physics "
-                f"{it['physics']:.1f}, env {it['env']:.1f}, env+policy {it['env_policy']:.1f}"
+                "        solver iterations at the last substep, mean / max over worlds: "
+                + ", ".join(f"{k} {it[k]:.1f} / {top[k]:.0f}" for k in it)
             )
         if r.sync is not None:
             s = r.sync
@@ -84,11 +92,22 @@ def bench(
                 f"(step returned in {s['host_step_ms']:.2f} ms behind a {s['spin_ms']:.0f} ms spin)"
             )
 
-    doc = run_bench(device, counts, steps, warmup, theta, seed, tuple(set_ or ()), on_result=show,
-                    explore=explore)
+    doc = run_bench(
+        device,
+        counts,
+        steps,
+        warmup,
+        theta,
+        seed,
+        tuple(set_ or ()),
+        on_result=show,
+        explore=explore,
+        policy=policy,
+    )
     typer.echo(
         f"device {doc['device']} ({doc['card']}); rates are world-steps/s = control steps x "
         f"worlds, {doc['steps']} timed steps per loop, theta {theta:g} deg"
+        + (f", policy {policy}" if policy else "")
     )
     if json_path is not None:
         write_json(json_path, doc)

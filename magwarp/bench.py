@@ -11,7 +11,9 @@ are timed:
     randomization write outside it) with fixed actions;
 (c) **env + policy**: ``env.step`` fed by a freshly initialised
     :class:`~magwarp.rl.ConcurrentPolicy` (``act_inference`` on ``env.obs``, its contact
-    probability passed to the step), under ``torch.inference_mode``.
+    probability passed to the step), under ``torch.inference_mode``; with ``policy`` a
+    trained checkpoint instead, in the env it was trained in (its commands, randomization
+    and solver settings), so that (c) has the load of a trained gait on the wall.
 
 All three are reported in world-steps/s counted as control steps x worlds, so (b)/(a) is
 like-for-like; physics substeps/s is (a) x decimation. Fixed actions hold the nominal
@@ -62,6 +64,11 @@ class BenchResult:
     solver_iterations: dict[str, float] = field(default_factory=dict)
     """Mean MuJoCo solver iterations over worlds at the last substep of each loop
     (``physics``, ``env``, ``env_policy``): the solver's cost depends on the state."""
+    solver_iterations_max: dict[str, float] = field(default_factory=dict)
+    """The same, maximum over worlds: on CUDA every world waits for the slowest one
+    (the solver loops while any world has not converged), so this sets the cost."""
+    policy: str | None = None
+    """The checkpoint behind (c), or None for a fresh policy."""
     sync: dict[str, Any] | None = field(default=None)
     """CUDA only: the :func:`sync_check` report."""
 
@@ -157,10 +164,13 @@ def physics_step_fn(env) -> Callable[[], None]:
     return replay
 
 
-def _solver_iterations(env) -> float:
-    """Mean over worlds of MuJoCo's iteration count at the last substep (host read)."""
+def _solver_iterations(env) -> tuple[float, float]:
+    """Mean and max over worlds of MuJoCo's iteration count at the last substep (host read)."""
     niter = getattr(getattr(env.solver, "mjw_data", None), "solver_niter", None)
-    return float("nan") if niter is None else float(niter.numpy().mean())
+    if niter is None:
+        return float("nan"), float("nan")
+    n = niter.numpy()
+    return float(n.mean()), float(n.max())
 
 
 def _hold_actions(env):
@@ -187,6 +197,13 @@ def fresh_policy(env):
             cfg.init_std, cfg.magnet_init_std, cfg.magnet_mean_init,
         )  # fmt: skip
     return pol.to(env.actions.device).eval()
+
+
+def trained_policy(path: str):
+    """A :class:`~magwarp.evaluation.runner.PolicyController` for a checkpoint or ``pretrained``."""
+    from magwarp.evaluation.runner import make_controller
+
+    return make_controller(None, path)
 
 
 def sync_check(env, step: Callable[[], None], spin_s: float = 0.2) -> dict[str, Any]:
@@ -256,21 +273,34 @@ def bench_worlds(
     seed: int = 0,
     overrides: Sequence[str] = (),
     explore: bool = False,
+    policy: str | None = None,
 ) -> BenchResult:
     """Build one env of ``worlds`` worlds and time (a) physics, (b) env, (c) env + policy.
 
     ``explore``: (c) samples actions from the policy's Gaussian (the load of training
     collection: flailing legs, magnets switching, falls and resets) instead of its mean.
+    ``policy``: a checkpoint path or ``pretrained`` for (c), built in its training env
+    (``overrides`` still apply on top); None: a fresh policy in the default env with
+    standing commands.
     """
+    import dataclasses
+
     import torch
 
     from magwarp.config import CommandSettings, EnvConfig, apply_overrides
     from magwarp.env import ClimbEnv
 
-    cfg = EnvConfig(
-        num_worlds=worlds, device=device, seed=seed, theta_deg=theta_deg, p_attach=1.0,
-        commands=CommandSettings(standing_fraction=1.0),
-    )  # fmt: skip
+    controller = trained_policy(policy) if policy is not None else None
+    if controller is not None:
+        cfg = dataclasses.replace(
+            controller.base_env_config(), num_worlds=worlds, device=device, seed=seed,
+            theta_deg=theta_deg, p_attach=1.0,
+        )  # fmt: skip
+    else:
+        cfg = EnvConfig(
+            num_worlds=worlds, device=device, seed=seed, theta_deg=theta_deg, p_attach=1.0,
+            commands=CommandSettings(standing_fraction=1.0),
+        )  # fmt: skip
     cfg = apply_overrides(cfg, list(overrides))
     t0 = time.perf_counter()
     env = ClimbEnv(cfg)
@@ -292,15 +322,19 @@ def bench_worlds(
     niter["env"] = _solver_iterations(env)
 
     env.reset()
-    policy = fresh_policy(env)
+    if controller is not None:
+        controller.bind(env)
+        net = controller.policy
+    else:
+        net = fresh_policy(env)
 
     def policy_step() -> None:
         with torch.inference_mode():
             if explore:
-                out = policy.act(env.obs, env.privileged)
+                out = net.act(env.obs, env.privileged)
                 act, contact = out.actions, out.contact_prob
             else:
-                act, contact = policy.act_inference(env.obs)
+                act, contact = net.act_inference(env.obs)
             env.step(act, contact_prob=contact)
 
     for _ in range(warmup):
@@ -310,7 +344,7 @@ def bench_worlds(
 
     def inference() -> None:
         with torch.inference_mode():
-            policy.act_inference(env.obs)
+            net.act_inference(env.obs)
 
     inference()
     t_inf = _timed(inference, steps, env.device)
@@ -322,7 +356,8 @@ def bench_worlds(
         worlds=worlds, physics_steps_per_s=phys, env_steps_per_s=envr,
         env_policy_steps_per_s=polr, ratio=envr / phys,
         physics_substeps_per_s=phys * env.decimation, policy_ms_per_step=t_inf / steps * 1e3,
-        steps=steps, build_s=build_s, solver_iterations=niter, sync=sync,
+        steps=steps, build_s=build_s, solver_iterations={k: v[0] for k, v in niter.items()},
+        solver_iterations_max={k: v[1] for k, v in niter.items()}, policy=policy, sync=sync,
     )  # fmt: skip
 
 
@@ -336,13 +371,19 @@ def run_bench(
     overrides: Sequence[str] = (),
     on_result: Callable[[BenchResult], None] | None = None,
     explore: bool = False,
+    policy: str | None = None,
 ) -> dict[str, Any]:
     """Benchmark every world count; the JSON document ``magwarp bench --json`` writes.
 
     ``steps`` None: 200 timed control steps per loop on CUDA, 40 on CPU.
     """
+    import warp as wp
+
     from magwarp.env import resolve_device
 
+    with contextlib.suppress(AttributeError):  # no banner or module-load lines
+        wp.config.log_level = wp.LOG_WARNING
+    wp.config.quiet = True
     if steps is not None and steps < 1:
         raise ConfigError(f"--steps must be >= 1, got {steps}")
     if warmup < 1:
@@ -351,11 +392,13 @@ def run_bench(
         if n < 1:
             raise ConfigError(f"--worlds must be >= 1, got {n}")
     dev = resolve_device(device)
+    if policy is not None:
+        trained_policy(policy)  # a missing or foreign checkpoint fails before the long run
     if steps is None:
         steps = 200 if dev.startswith("cuda") else 40
     results = []
     for n in worlds:
-        r = bench_worlds(n, dev, steps, warmup, theta_deg, seed, overrides, explore)
+        r = bench_worlds(n, dev, steps, warmup, theta_deg, seed, overrides, explore, policy)
         results.append(r)
         if on_result is not None:
             on_result(r)
@@ -364,6 +407,8 @@ def run_bench(
         "card": card_name(dev),
         "theta_deg": theta_deg,
         "explore": explore,
+        "policy": policy,
+        "set": list(overrides),
         "steps": steps,
         "results": [_result_json(r) for r in results],
     }
@@ -394,5 +439,6 @@ __all__ = [
     "physics_step_fn",
     "run_bench",
     "sync_check",
+    "trained_policy",
     "write_json",
 ]

@@ -85,6 +85,37 @@ def test_cli_writes_json(tmp_path, capsys):
         assert r["ratio"] == pytest.approx(r["env_steps_per_s"] / r["physics_steps_per_s"])
 
 
+def test_bench_with_trained_policy_runs_it_in_its_training_env(tmp_path, capsys, monkeypatch):
+    """--policy: (c) is the checkpoint in its training env; the JSON names it and --set."""
+    import magwarp.bench as bench
+
+    seen = {}
+    real = bench.trained_policy
+
+    def spy(path):
+        ctl = real(path)
+        seen["ctl"] = ctl
+        return ctl
+
+    monkeypatch.setattr(bench, "trained_policy", spy)
+    path = tmp_path / "bench.json"
+    _main(["bench", "--worlds", "2", "--steps", "1", "--warmup", "1", "--theta", "90",
+           "--policy", "pretrained", "--explore", "--set", "sim.solver_iterations=7",
+           "--json", str(path)])  # fmt: skip
+    out = capsys.readouterr().out
+    assert "policy pretrained" in out and "mean / max over worlds" in out
+    doc = json.loads(path.read_text())
+    assert doc["policy"] == "pretrained" and doc["set"] == ["sim.solver_iterations=7"]
+    r = doc["results"][0]
+    assert r["policy"] == "pretrained"
+    for k in ("physics", "env", "env_policy"):
+        # the override reached the solver: no world ran more than 7 iterations
+        assert 1 <= r["solver_iterations"][k] <= r["solver_iterations_max"][k] <= 7
+    ctl = seen["ctl"]
+    assert ctl.policy is not None  # bound to the benchmarked env
+    assert ctl.policy.actor_critic.magnet_max_std == ctl.ppo.magnet_max_std == 0.1
+
+
 @pytest.mark.parametrize(
     ("args", "needle"),
     [
@@ -94,6 +125,7 @@ def test_cli_writes_json(tmp_path, capsys):
         (["--device", "tpu"], "unknown device"),
         (["--json", "/nonexistent-dir/b.json"], "does not exist"),
         (["--set", "no.such=1"], "unknown config key"),
+        (["--policy", "/nonexistent/x.pt"], "not found"),
         pytest.param(
             ["--device", "cuda"],
             "no CUDA",
