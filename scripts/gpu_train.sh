@@ -22,7 +22,7 @@ if [ -f "$CACHE/run_$NAME.tgz" ]; then
 fi
 # shellcheck disable=SC2086
 timeout -s INT -k 40 "${TRAIN_TIMEOUT:-420}" python -m magwarp.cli train "${args[@]}" ${EXTRA:-} 2>&1 \
-  | grep -v "^Module\|linesearch\|warn_overflow" | tail -60 > "$OUT/train_$NAME.log"
+  | grep -v "^Module\|linesearch\|warn_overflow\|limit reached" | tail -60 > "$OUT/train_$NAME.log"
 tail -5 "$OUT/train_$NAME.log"
 files=$(cd /tmp && find "run_$NAME" -type f ! -name 'iter_*.pt')
 for k in ${KEEP:-}; do [ -f "$RUN/checkpoints/$k" ] && files="$files run_$NAME/checkpoints/$k"; done
