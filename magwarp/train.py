@@ -193,11 +193,21 @@ def scaled_curriculum(
 # (the mean) never reproduces; 0.1 makes training see the deterministic behaviour
 MAGNET_MAX_STD = 0.1
 
+# MuJoCo solver iteration cap of the training presets (the library default is 100). On CUDA
+# every world waits for the slowest one, and under magnet load on the wall that one needs
+# ~20; a cap of 15 made training on the wall ~20 % faster on one H100 and left the shipped
+# policy's evaluation unchanged within sampling error (docs/performance.md)
+TRAIN_SOLVER_ITERATIONS = 15
+
+
+def _train_sim() -> SimConfig:
+    return SimConfig(solver_iterations=TRAIN_SOLVER_ITERATIONS)
+
 
 def _paper() -> TrainConfig:
     """The paper's breakpoints (CurriculumSettings defaults), 4096 worlds, 35 000 iterations."""
     return TrainConfig(
-        env=EnvConfig(num_worlds=4096, device="cuda"),
+        env=EnvConfig(num_worlds=4096, device="cuda", sim=_train_sim()),
         ppo=PPOSettings(magnet_max_std=MAGNET_MAX_STD),
         run=RunSettings(iterations=35000, checkpoint_every=500),
     )
@@ -218,7 +228,7 @@ def _gpu() -> TrainConfig:
     cur = scaled_curriculum(GPU_FLAT_END, GPU_THETA_RAMP, GPU_P_RAMP)
     total = cur.p_start + cur.p_ramp + GPU_HOLD
     return TrainConfig(
-        env=EnvConfig(num_worlds=GPU_WORLDS, device="cuda", curriculum=cur),
+        env=EnvConfig(num_worlds=GPU_WORLDS, device="cuda", curriculum=cur, sim=_train_sim()),
         ppo=PPOSettings(num_steps_per_env=24, magnet_max_std=MAGNET_MAX_STD),
         run=RunSettings(iterations=total, checkpoint_every=50),
     )

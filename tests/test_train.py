@@ -27,7 +27,7 @@ from magwarp.kernels.reference.curriculum import (
 from magwarp.kernels.reference.rewards import REWARD_TERMS
 from magwarp.kernels.reference.termination import CAUSE_NAMES
 
-from magwarp.config import ConfigError, flatten
+from magwarp.config import ConfigError, SimConfig, flatten
 from magwarp.train import (
     PRESETS,
     PPOSettings,
@@ -222,6 +222,8 @@ def test_presets_breakpoints():
     assert 500 <= gpu.run.iterations <= 1000  # ~20 min of one H100 (docs/training.md)
     assert gpu.env.num_worlds == 2048 and gpu.ppo.num_steps_per_env == 24
     assert gpu.ppo.magnet_max_std == preset_config("paper").ppo.magnet_max_std == 0.1
+    assert gpu.env.sim.solver_iterations == preset_config("paper").env.sim.solver_iterations == 15
+    assert preset_config("smoke").env.sim.solver_iterations == SimConfig().solver_iterations
     # kappa reaches the paper's value at the end of the theta ramp
     sp = CurriculumSchedule(kappa_start=paper.flat_end)
     sg = CurriculumSchedule(kappa_base=g.kappa_base, kappa_start=g.flat_end)

@@ -1,0 +1,53 @@
+"""scripts/branch_run.sh: a new run folder from a checkpoint kept in another run's tarball."""
+
+from __future__ import annotations
+
+import subprocess
+import tarfile
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "branch_run.sh"
+
+
+def _source_run(tmp_path: Path) -> Path:
+    run = tmp_path / "src" / "run_full2"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "config.json").write_text('{"preset": "gpu"}\n')
+    rows = ["iteration,phase,mean_reward"] + [f"{k},1,0.{k}" for k in range(12)]
+    (run / "metrics.csv").write_text("\n".join(rows) + "\n")
+    (run / "checkpoints" / "iter_000010.pt").write_bytes(b"ten")
+    (run / "checkpoints" / "last.pt").write_bytes(b"twelve")
+    tgz = tmp_path / "run_full2.tgz"
+    with tarfile.open(tgz, "w:gz") as tar:
+        tar.add(run, arcname="run_full2")
+    return tgz
+
+
+def test_branch_keeps_config_checkpoint_and_earlier_metrics(tmp_path):
+    tgz = _source_run(tmp_path)
+    cache = tmp_path / "cache"
+    subprocess.run(["bash", str(SCRIPT), str(tgz), "iter_000010.pt", "noprob", str(cache)],
+                   check=True, capture_output=True)  # fmt: skip
+    with tarfile.open(cache / "run_noprob.tgz") as tar:
+        tar.extractall(tmp_path / "out", filter="data")
+    new = tmp_path / "out" / "run_noprob"
+    assert (new / "checkpoints" / "last.pt").read_bytes() == b"ten"
+    assert (new / "config.json").read_text() == '{"preset": "gpu"}\n'
+    rows = (new / "metrics.csv").read_text().splitlines()
+    assert rows[0].startswith("iteration,") and [r.split(",")[0] for r in rows[1:]] == [
+        str(k) for k in range(10)
+    ]
+
+
+@pytest.mark.parametrize("which", ["missing tarball", "missing checkpoint"])
+def test_branch_bad_input_exit_2(tmp_path, which):
+    tgz = _source_run(tmp_path)
+    args = ([str(tmp_path / "nope.tgz"), "iter_000010.pt"] if which == "missing tarball"
+            else [str(tgz), "iter_000999.pt"])  # fmt: skip
+    r = subprocess.run(["bash", str(SCRIPT), *args, "x", str(tmp_path / "c")],
+                       capture_output=True, text=True)  # fmt: skip
+    assert r.returncode == 2
+    assert r.stderr.strip().startswith("branch_run:") and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "c" / "run_x.tgz").exists()
