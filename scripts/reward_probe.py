@@ -1,0 +1,144 @@
+"""The training reward a controller earns on the wall (a diagnostic; docs/results.md).
+
+    python scripts/reward_probe.py --controller policy|mpc|mpc-no-ff|policy-clock \
+        [--policy PATH|pretrained] [--iteration K] [--worlds 16] [--seconds 5] [--p-attach 1]
+
+Builds the env a policy was trained in (``--policy``, default the shipped one), pins it to
+the wall at ``--p-attach``, sets the curriculum to ``--iteration`` (default: the
+checkpoint's, so kappa and the smoothness terms are what training saw last), runs one
+episode per world and prints the mean reward per step, the mean return, the mean episode
+length and every reward term's mean per step over the live steps. ``mpc-no-ff`` is the MPC
+without its feed-forward torques (PD targets only, the policy's action space);
+``policy-clock`` takes the magnet commands from the gait clock (``magwarp eval --magnets
+clock``). Bad input: one line on stderr, exit code 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+CONTROLLERS = ("policy", "mpc", "mpc-no-ff", "policy-clock")
+
+
+class _NoFeedforward:
+    """A controller's actions without its feed-forward torques."""
+
+    def __init__(self, inner) -> None:
+        self.inner = inner
+
+    def bind(self, env) -> None:
+        self.inner.bind(env)
+
+    def act(self, env):
+        actions, contact, *_ = self.inner.act(env)
+        return actions, contact
+
+
+def probe(controller: str, policy: str, iteration: int | None, worlds: int, seconds: float,
+          p_attach: float) -> dict:  # fmt: skip
+    import torch
+
+    from magwarp.env import ClimbEnv
+    from magwarp.evaluation.runner import (
+        ClockMagnets,
+        EvalOptions,
+        check_device,
+        eval_env_config,
+        make_controller,
+    )
+
+    pol = make_controller(None, policy)
+    opts = EvalOptions(policy=policy, episodes=worlds, worlds=worlds, device="cpu",
+                       horizon_s=seconds)  # fmt: skip
+    cfg = eval_env_config(pol.base_env_config(), opts, False, 90.0, p_attach)
+    check_device("cpu")
+    env = ClimbEnv(cfg)
+    ctl = {
+        "policy": lambda: pol,
+        "policy-clock": lambda: ClockMagnets(pol),
+        "mpc": lambda: make_controller("mpc", None),
+        "mpc-no-ff": lambda: _NoFeedforward(make_controller("mpc", None)),
+    }[controller]()
+    ctl.bind(env)
+    if controller in ("mpc", "mpc-no-ff"):
+        pol.bind(env)  # the layout check, so that the reward is the policy's env's
+    k = int(pol.ckpt["iteration"]) if iteration is None else iteration
+    env.set_conditions(90.0, p_attach, seed=0)
+    env.set_iteration(k)
+    env.reset()
+    W, T = env.num_worlds, env.max_episode_steps
+    alive = torch.ones(W, dtype=torch.bool)
+    ret = torch.zeros(W, dtype=torch.float64)
+    steps = torch.zeros(W, dtype=torch.int64)
+    terms = torch.zeros(len(env.term_names), dtype=torch.float64)
+    with torch.inference_mode():
+        for _ in range(T):
+            actions, contact, *rest = ctl.act(env)
+            _, reward, done, extras = env.step(actions, contact_prob=contact,
+                                               feedforward=rest[0] if rest else None)  # fmt: skip
+            live = alive.to(torch.float64)
+            ret += reward.to(torch.float64) * live
+            steps += alive.to(torch.int64)
+            terms += (extras["terms"].to(torch.float64) * live[:, None]).sum(0)
+            alive &= done == 0
+            if not bool(alive.any()):
+                break
+    n = max(int(steps.sum()), 1)
+    return {
+        "controller": controller,
+        "policy": policy,
+        "iteration": k,
+        "p_attach": p_attach,
+        "worlds": W,
+        "horizon_s": T * env.control_dt,
+        "mean_reward_per_step": float(ret.sum()) / n,
+        "mean_return": float(ret.mean()),
+        "mean_episode_steps": float(steps.to(torch.float64).mean()),
+        "terms_per_step": {
+            name: float(v) / n for name, v in zip(env.term_names, terms, strict=True)
+        },
+    }
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, not argparse's usage block
+        print(f"reward_probe: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _Parser(description=__doc__.splitlines()[0])
+    ap.add_argument("--controller", choices=CONTROLLERS, default="policy")
+    ap.add_argument("--policy", default="pretrained")
+    ap.add_argument("--iteration", type=int, default=None)
+    ap.add_argument("--worlds", type=int, default=16)
+    ap.add_argument("--seconds", type=float, default=5.0)
+    ap.add_argument("--p-attach", type=float, default=1.0)
+    ap.add_argument("--json", default=None)
+    try:
+        a = ap.parse_args(argv)
+    except SystemExit as e:  # --help (0) or a bad option (2, already printed)
+        return int(e.code or 0)
+    from magwarp.errors import MagwarpError
+
+    try:
+        if a.worlds < 1 or a.seconds <= 0 or not 0.0 <= a.p_attach <= 1.0:
+            raise MagwarpError("--worlds >= 1, --seconds > 0 and --p-attach in [0, 1]")
+        if a.iteration is not None and a.iteration < 0:
+            raise MagwarpError(f"--iteration must be >= 0, got {a.iteration}")
+        out = probe(a.controller, a.policy, a.iteration, a.worlds, a.seconds, a.p_attach)
+    except (MagwarpError, ValueError) as e:
+        print(f"reward_probe: error: {e}", file=sys.stderr)
+        return 2
+    text = json.dumps(out, indent=2)
+    if a.json:
+        with open(a.json, "w") as f:
+            f.write(text + "\n")
+    print(text)
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,57 @@
+"""scripts/reward_probe.py: the training reward of a controller on the wall (diagnostic)."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "reward_probe.py"
+
+
+@pytest.fixture(scope="module")
+def probe_mod():
+    spec = importlib.util.spec_from_file_location("reward_probe", SCRIPT)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_mpc_without_feedforward_drops_the_torques(probe_mod):
+    calls = []
+
+    class Inner:
+        def bind(self, env):
+            calls.append(env)
+
+        def act(self, env):
+            return "actions", "contact", "torques"
+
+    wrapped = probe_mod._NoFeedforward(Inner())
+    wrapped.bind("env")
+    assert calls == ["env"] and wrapped.act("env") == ("actions", "contact")
+
+
+def test_probe_reports_reward_terms_of_the_policy_env(probe_mod, tmp_path, capsys):
+    out = tmp_path / "p.json"
+    rc = probe_mod.main(["--controller", "mpc", "--worlds", "2", "--seconds", "0.06",
+                         "--iteration", "600", "--json", str(out)])  # fmt: skip
+    assert rc == 0
+    doc = json.loads(out.read_text())
+    assert doc == json.loads(capsys.readouterr().out)
+    assert doc["iteration"] == 600 and doc["worlds"] == 2
+    assert doc["mean_episode_steps"] == pytest.approx(3.0)  # 0.06 s of 20 ms steps, no fall
+    assert len(doc["terms_per_step"]) == 16 and doc["terms_per_step"]["g"] > 0
+    # the return is the per-step mean times the steps taken
+    assert doc["mean_return"] == pytest.approx(doc["mean_reward_per_step"] * 3.0, rel=1e-9)
+
+
+@pytest.mark.parametrize("args", [["--worlds", "0"], ["--iteration", "-1"],
+                                  ["--policy", "/nonexistent.pt"], ["--controller", "x"],
+                                  ["--seconds", "0.013"]])  # fmt: skip
+def test_bad_input_exit_2(probe_mod, args, capsys):
+    assert probe_mod.main(args) == 2
+    err = [ln for ln in capsys.readouterr().err.strip().splitlines() if "CUDA" not in ln]
+    assert len(err) == 1 and err[0].startswith("reward_probe: error:"), err
