@@ -1,6 +1,6 @@
 """The training reward a controller earns on the wall (a diagnostic; docs/results.md).
 
-    python scripts/reward_probe.py --controller policy|mpc|mpc-no-ff|policy-clock \
+    python scripts/reward_probe.py --controller policy|mpc|mpc-no-ff|mpc-static-ff|policy-clock \
         [--policy PATH|pretrained] [--iteration K] [--worlds 16] [--seconds 5] [--p-attach 1]
 
 Builds the env a policy was trained in (``--policy``, default the shipped one), pins it to
@@ -9,8 +9,11 @@ checkpoint's, so kappa and the smoothness terms are what training saw last), run
 episode per world and prints the mean reward per step, the mean return, the mean episode
 length and every reward term's mean per step over the live steps. ``mpc-no-ff`` is the MPC
 without its feed-forward torques (PD targets only, the policy's action space);
-``policy-clock`` takes the magnet commands from the gait clock (``magwarp eval --magnets
-clock``). Bad input: one line on stderr, exit code 2.
+``mpc-static-ff`` replaces the MPC's QP forces by the minimum-norm static equilibrium of
+gravity over the stance feet (sum f = -m g, sum r x f = 0: no dynamics, no friction or
+adhesion limits), the simplest feed-forward an env could give a policy; ``policy-clock``
+takes the magnet commands from the gait clock (``magwarp eval --magnets clock``). Bad
+input: one line on stderr, exit code 2.
 """
 
 from __future__ import annotations
@@ -19,7 +22,9 @@ import argparse
 import json
 import sys
 
-CONTROLLERS = ("policy", "mpc", "mpc-no-ff", "policy-clock")
+import numpy as np
+
+CONTROLLERS = ("policy", "mpc", "mpc-no-ff", "mpc-static-ff", "policy-clock")
 
 
 class _NoFeedforward:
@@ -34,6 +39,41 @@ class _NoFeedforward:
     def act(self, env):
         actions, contact, *_ = self.inner.act(env)
         return actions, contact
+
+
+def static_equilibrium_forces(r: np.ndarray, stance: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Minimum-norm foot forces (W, 4, 3) with sum f = weight and sum r x f = 0.
+
+    ``r``: (W, 4, 3) feet minus COM; ``stance``: (W, 4) bool; ``weight``: (W, 3) the force
+    the feet must supply (-m g). Swing feet get zero.
+    """
+    W = r.shape[0]
+    out = np.zeros((W, 4, 3))
+    for w in range(W):
+        legs = np.nonzero(stance[w])[0]
+        a = np.zeros((6, 3 * len(legs)))
+        for j, i in enumerate(legs):
+            x, y, z = r[w, i]
+            a[:3, 3 * j : 3 * j + 3] = np.eye(3)
+            a[3:, 3 * j : 3 * j + 3] = [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
+        f = np.linalg.pinv(a) @ np.r_[weight[w], 0.0, 0.0, 0.0]
+        out[w, legs] = f.reshape(-1, 3)
+    return out
+
+
+def _static_mpc():
+    from magwarp.control.mpc import MPCController
+
+    class StaticEquilibriumMPC(MPCController):
+        def _solve(self, rpy, com, omega, v_com, rot, yaw, wz, cmd, ankle_w, swing0, bounds,
+                   gravity) -> None:  # fmt: skip
+            feet = np.where(swing0[..., None], self.foothold, ankle_w)
+            f = static_equilibrium_forces(feet - com[:, None, :], ~swing0,
+                                          -self.mpc.p.mass * gravity)  # fmt: skip
+            self.plan = np.repeat(f[:, None], self.cfg.horizon, axis=1)
+            self.plan_age[:] = 0
+
+    return StaticEquilibriumMPC()
 
 
 def probe(controller: str, policy: str, iteration: int | None, worlds: int, seconds: float,
@@ -60,9 +100,10 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
         "policy-clock": lambda: ClockMagnets(pol),
         "mpc": lambda: make_controller("mpc", None),
         "mpc-no-ff": lambda: _NoFeedforward(make_controller("mpc", None)),
+        "mpc-static-ff": _static_mpc,
     }[controller]()
     ctl.bind(env)
-    if controller in ("mpc", "mpc-no-ff"):
+    if controller.startswith("mpc"):
         pol.bind(env)  # the layout check, so that the reward is the policy's env's
     k = int(pol.ckpt["iteration"]) if iteration is None else iteration
     env.set_conditions(90.0, p_attach, seed=0)

@@ -6,6 +6,7 @@ import importlib.util
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "reward_probe.py"
@@ -32,6 +33,23 @@ def test_mpc_without_feedforward_drops_the_torques(probe_mod):
     wrapped = probe_mod._NoFeedforward(Inner())
     wrapped.bind("env")
     assert calls == ["env"] and wrapped.act("env") == ("actions", "contact")
+
+
+def test_static_equilibrium_balances_weight_and_moment(probe_mod):
+    rng = np.random.default_rng(3)
+    r = rng.normal(0.0, 0.2, (5, 4, 3))
+    stance = np.ones((5, 4), dtype=bool)
+    stance[np.arange(5), rng.integers(0, 4, 5)] = False  # one leg in swing
+    weight = rng.normal(0.0, 80.0, (5, 3))
+    f = probe_mod.static_equilibrium_forces(r, stance, weight)
+    assert np.all(f[~stance] == 0.0)
+    np.testing.assert_allclose(f.sum(1), weight, atol=1e-9)
+    np.testing.assert_allclose(np.cross(r, f).sum(1), 0.0, atol=1e-9)
+
+
+def test_static_mpc_runs(probe_mod):
+    doc = probe_mod.probe("mpc-static-ff", "pretrained", None, 2, 0.06, 1.0)
+    assert doc["controller"] == "mpc-static-ff" and doc["mean_episode_steps"] == pytest.approx(3.0)
 
 
 def test_probe_reports_reward_terms_of_the_policy_env(probe_mod, tmp_path, capsys):
