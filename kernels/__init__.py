@@ -15,6 +15,7 @@ Modules:
     observations  clock, observation assembly, noise, low-pass filter, histories.
     randomization per-episode domain-randomization draws.
     commands      velocity-command sampling.
+    feedforward   static gravity compensation of the stance legs (opt-in joint torques).
 """
 
 from __future__ import annotations
@@ -72,6 +73,10 @@ _EXPORTS: dict[str, str] = {
     "sample_domain": "randomization",
     "CommandRanges": "reference.commands",
     "sample_commands": "commands",
+    # gravity feed-forward
+    "stance_forces": "reference.feedforward",
+    "gravity_feedforward_ref": "reference.feedforward",
+    "gravity_feedforward": "feedforward",
     # rewards and termination
     "REWARD_TERMS": "reference.rewards",
     "RewardParams": "reference.rewards",

@@ -27,6 +27,7 @@ from magwarp.errors import ConfigError, DeviceError
 from magwarp.kernels import adhesion as kadh
 from magwarp.kernels import commands as kcmd
 from magwarp.kernels import curriculum as kcur
+from magwarp.kernels import feedforward as kff
 from magwarp.kernels import observations as kobs
 from magwarp.kernels import random as krng
 from magwarp.kernels import randomization as kdr
@@ -309,6 +310,37 @@ class ClimbEnv:
         self._face_normal = wp.vec3(*rl.face_normal)
         self._face_center = wp.vec3(*rl.face_center)
         self._base_half = wp.vec3(*rl.base_half_extents)
+        if sim.gravity_feedforward:
+            self._build_gravity_feedforward()
+
+    def _build_gravity_feedforward(self) -> None:
+        """Index arrays of ``kernels.feedforward``: body ranges, each hinge's body and frame."""
+        m, rl, W = self.model, self.rl, self.num_worlds
+        body_world = m.body_world.numpy()
+        start = np.arange(W) * rl.bodies_per_world
+        if len(body_world) < W * rl.bodies_per_world or np.any(
+            body_world[: W * rl.bodies_per_world] != np.repeat(np.arange(W), rl.bodies_per_world)
+        ):
+            raise RuntimeError("expected world-major bodies for the gravity feed-forward")
+        qd_start = m.joint_qd_start.numpy()
+        dofs = rl.actuated_qd.reshape(-1)
+        joints = np.searchsorted(qd_start[:-1], dofs, side="right") - 1
+        if np.any(qd_start[joints] != dofs):
+            raise RuntimeError("expected one hinge per actuated DoF")
+        x_c = m.joint_X_c.numpy()[joints]  # (p, q) of the joint frame in the child body
+        axis = m.joint_axis.numpy()[dofs]
+        u, w = x_c[:, 3:6], x_c[:, 6:7]
+        t = 2.0 * np.cross(u, axis)
+        axis_child = axis + w * t + np.cross(u, t)  # the axis rotated into the child frame
+        shape = (W, 12, 3)
+        self._ff_body_start = wp.array(start.astype(np.int32))
+        self._ff_hinge_body = wp.array(
+            m.joint_child.numpy()[joints].reshape(W, 12).astype(np.int32)
+        )
+        self._ff_hinge_anchor = wp.array(
+            x_c[:, :3].reshape(shape).astype(np.float32), dtype=wp.vec3
+        )
+        self._ff_hinge_axis = wp.array(axis_child.reshape(shape).astype(np.float32), dtype=wp.vec3)
 
     def _torch_views(self) -> None:
         b = self.buf
@@ -516,6 +548,15 @@ class ClimbEnv:
             b.actions, self._nominal_q, sim.action_scale, sim.action_clip, b.act, b.act_prev,
             b.act_prev2, b.magnet, b.target, b.target_prev, b.target_hist,
         )  # fmt: skip
+        if not use_ff and sim.gravity_feedforward:
+            kff.gravity_feedforward(
+                self.state_0.body_q, self.model.body_com, self.model.body_mass,
+                self._ff_body_start, self.rl.bodies_per_world, self.model.gravity,
+                self._foot_body, self.rl.face_center, b.magnet, self._ff_hinge_body,
+                self._ff_hinge_anchor, self._ff_hinge_axis, self.robot.actuator.effort_limit,
+                b.feedforward,
+            )  # fmt: skip
+            use_ff = 1
         if use_ff:
             kst.write_feedforward(b.feedforward, self._qd_idx, self.robot.actuator.effort_limit,
                                   self.control.joint_f)  # fmt: skip

@@ -129,6 +129,13 @@ def test_onnx_graph_opset_and_metadata(exported):
     assert meta["leg_order"] == "RR,FR,RL,FL"
     assert meta["joint_order"].split(",") == list(JOINT_NAMES)
     assert float(meta["action_scale"]) == 0.5 and float(meta["action_clip"]) == 4.0
+    assert meta["gravity_feedforward"] == "False"  # the paper's action space
+    from magwarp.deploy.runtime import PolicyInfo
+
+    assert PolicyInfo.from_metadata(meta).gravity_feedforward is False
+    assert PolicyInfo.from_metadata({**meta, "gravity_feedforward": "True"}).gravity_feedforward
+    old = {k: v for k, v in meta.items() if k != "gravity_feedforward"}  # an older export
+    assert PolicyInfo.from_metadata(old).gravity_feedforward is False
     assert math.isclose(float(meta["control_rate_hz"]), 50.0)
     assert math.isclose(float(meta["control_dt"]), 0.02)
     assert meta["config_hash"] == "0123456789abcdef"

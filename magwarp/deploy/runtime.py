@@ -59,6 +59,10 @@ class PolicyInfo:
     magnet_threshold: float
     contact_threshold: float
     metadata: dict[str, str]
+    gravity_feedforward: bool = False
+    """Trained with the env's static gravity compensation (docs/env.md): the robot's own
+    runtime must add those joint torques; this runtime computes targets and magnets only.
+    Exports made before the flag existed read False."""
 
     @classmethod
     def from_metadata(cls, meta: dict[str, str], source: str = "model") -> PolicyInfo:
@@ -79,6 +83,7 @@ class PolicyInfo:
                 magnet_threshold=float(meta["magnet_threshold"]),
                 contact_threshold=float(meta["contact_threshold"]),
                 metadata=dict(meta),
+                gravity_feedforward=meta.get("gravity_feedforward", "False") == "True",
             )
         except (KeyError, ValueError, TypeError) as e:
             raise DeployError(f"{source}: export metadata is incomplete ({e})") from None
