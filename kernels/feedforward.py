@@ -30,6 +30,7 @@ def _gravity_feedforward_kernel(
     foot_body: wp.array2d(dtype=wp.int32),
     foot_point: wp.vec3,
     magnet: wp.array2d(dtype=float),
+    attached: wp.array2d(dtype=wp.int32),
     hinge_body: wp.array2d(dtype=wp.int32),
     hinge_anchor: wp.array2d(dtype=wp.vec3),
     hinge_axis: wp.array2d(dtype=wp.vec3),
@@ -58,7 +59,7 @@ def _gravity_feedforward_kernel(
     q = wp.mat33()
     s = wp.identity(n=3, dtype=float) * damping
     for i in range(4):
-        if magnet[w, i] >= MAGNET_ON:
+        if magnet[w, i] >= MAGNET_ON and attached[w, i] != 0:
             x = wp.transform_point(body_q[foot_body[w, i]], foot_point)
             rx = _skew(x - com)
             n += 1.0
@@ -72,7 +73,7 @@ def _gravity_feedforward_kernel(
     y_b = wp.inverse(schur) @ (-(q @ weight) / p)
     y_t = (weight - wp.transpose(q) @ y_b) / p
     for i in range(4):
-        if magnet[w, i] >= MAGNET_ON:
+        if magnet[w, i] >= MAGNET_ON and attached[w, i] != 0:
             x = wp.transform_point(body_q[foot_body[w, i]], foot_point)
             f = y_t - wp.cross(x - com, y_b)  # A_i^T y
             for h in range(3):
@@ -87,15 +88,16 @@ def _gravity_feedforward_kernel(
 def gravity_feedforward(
     body_q: wp.array, body_com: wp.array, body_mass: wp.array, body_start: wp.array,
     bodies_per_world: int, gravity: wp.array, foot_body: wp.array, foot_point,
-    magnet: wp.array, hinge_body: wp.array, hinge_anchor: wp.array, hinge_axis: wp.array,
-    limit: float, tau_out: wp.array, damping: float = 1e-3,
+    magnet: wp.array, attached: wp.array, hinge_body: wp.array, hinge_anchor: wp.array,
+    hinge_axis: wp.array, limit: float, tau_out: wp.array, damping: float = 1e-3,
 ) -> None:  # fmt: skip
     """Static gravity-compensation torques of the stance legs into ``tau_out`` (W, 12).
 
     Bodies of world w are ``body_start[w] .. body_start[w] + bodies_per_world - 1``;
     ``gravity``: at least W vec3 (Newton's ``model.gravity``); ``foot_body``: (W, 4) body
     indices, ``foot_point``: the contact point in the foot body frame; ``magnet``: (W, 4)
-    commands; ``hinge_body``, ``hinge_anchor``, ``hinge_axis``: (W, 12) the body each hinge
+    commands and ``attached``: (W, 4) int32 EPM attachment flags (stance: command >= 0.5 and
+    attached); ``hinge_body``, ``hinge_anchor``, ``hinge_axis``: (W, 12) the body each hinge
     moves and its anchor and axis in that body's frame. ``limit`` clamps every torque [N m].
     """
     W = magnet.shape[0]
@@ -105,8 +107,9 @@ def gravity_feedforward(
     for name, (arr, want) in shapes.items():
         if tuple(arr.shape) != want:
             raise ValueError(f"{name} must have shape {want}, got {tuple(arr.shape)}")
-    if magnet.shape[1] != 4:
-        raise ValueError(f"magnet must have shape (W, 4), got {tuple(magnet.shape)}")
+    for name, arr in (("magnet", magnet), ("attached", attached)):
+        if tuple(arr.shape) != (W, 4):
+            raise ValueError(f"{name} must have shape {(W, 4)}, got {tuple(arr.shape)}")
     wp.launch(
         _gravity_feedforward_kernel,
         dim=magnet.shape[0],
@@ -120,6 +123,7 @@ def gravity_feedforward(
             foot_body,
             wp.vec3(*[float(v) for v in foot_point]),
             magnet,
+            attached,
             hinge_body,
             hinge_anchor,
             hinge_axis,

@@ -12,13 +12,16 @@ without its feed-forward torques (PD targets only, the policy's action space);
 ``mpc-static-ff`` replaces the MPC's QP forces by the minimum-norm static equilibrium of
 gravity over the stance feet (sum f = -m g, sum r x f = 0: no dynamics, no friction or
 adhesion limits), the simplest feed-forward an env could give a policy; ``policy-clock``
-takes the magnet commands from the gait clock (``magwarp eval --magnets clock``). Bad
+takes the magnet commands from the gait clock (``magwarp eval --magnets clock``);
+``--gravity-feedforward`` turns on the env's own static gravity compensation (with
+``mpc-no-ff``: the MPC's PD targets on top of it). Bad
 input: one line on stderr, exit code 2.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 
@@ -77,7 +80,7 @@ def _static_mpc():
 
 
 def probe(controller: str, policy: str, iteration: int | None, worlds: int, seconds: float,
-          p_attach: float) -> dict:  # fmt: skip
+          p_attach: float, gravity_feedforward: bool = False) -> dict:  # fmt: skip
     import torch
 
     from magwarp.env import ClimbEnv
@@ -93,6 +96,8 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
     opts = EvalOptions(policy=policy, episodes=worlds, worlds=worlds, device="cpu",
                        horizon_s=seconds)  # fmt: skip
     cfg = eval_env_config(pol.base_env_config(), opts, False, 90.0, p_attach)
+    if gravity_feedforward:  # the env's static gravity compensation (docs/env.md)
+        cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, gravity_feedforward=True))
     check_device("cpu")
     env = ClimbEnv(cfg)
     ctl = {
@@ -132,6 +137,7 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
         "policy": policy,
         "iteration": k,
         "p_attach": p_attach,
+        "gravity_feedforward": bool(env.cfg.sim.gravity_feedforward),
         "worlds": W,
         "horizon_s": T * env.control_dt,
         "mean_reward_per_step": float(ret.sum()) / n,
@@ -157,6 +163,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--worlds", type=int, default=16)
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--p-attach", type=float, default=1.0)
+    ap.add_argument("--gravity-feedforward", action="store_true",
+                    help="turn on the env's static gravity compensation")  # fmt: skip
     ap.add_argument("--json", default=None)
     try:
         a = ap.parse_args(argv)
@@ -169,7 +177,8 @@ def main(argv: list[str] | None = None) -> int:
             raise MagwarpError("--worlds >= 1, --seconds > 0 and --p-attach in [0, 1]")
         if a.iteration is not None and a.iteration < 0:
             raise MagwarpError(f"--iteration must be >= 0, got {a.iteration}")
-        out = probe(a.controller, a.policy, a.iteration, a.worlds, a.seconds, a.p_attach)
+        out = probe(a.controller, a.policy, a.iteration, a.worlds, a.seconds, a.p_attach,
+                    a.gravity_feedforward)  # fmt: skip
     except (MagwarpError, ValueError) as e:
         print(f"reward_probe: error: {e}", file=sys.stderr)
         return 2

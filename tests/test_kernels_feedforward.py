@@ -40,10 +40,14 @@ def _random_case(rng, W=6, B=7):
     magnet[1] = [1.0, 1.0, 1.0, 0.0]  # three
     magnet[2] = [1.0, 0.0, 0.0, 1.0]  # two
     magnet[3] = 0.0  # none
+    attached = (rng.uniform(size=(W, 4)) < 0.8).astype(np.int32)
+    attached[:4] = 1
+    attached[4, 0] = 0  # magnet ON but not (yet) attached: carries nothing
+    magnet[4, 0] = 1.0
     gravity = rng.normal(0.0, 9.81, (W, 3))
     return dict(q=q, pos=pos, com_local=com_local, mass=mass, start=start, B=B,
                 foot_body=foot_body, hinge_body=hinge_body, anchor_local=anchor_local,
-                axis_local=axis_local, foot_point=foot_point, magnet=magnet,
+                axis_local=axis_local, foot_point=foot_point, magnet=magnet, attached=attached,
                 gravity=gravity)  # fmt: skip
 
 
@@ -60,7 +64,8 @@ def _twin(c, limit):
     anchors = world(c["hinge_body"], c["anchor_local"])
     axes = _quat_rotate(q[c["hinge_body"]], c["axis_local"])
     axes /= np.linalg.norm(axes, axis=-1, keepdims=True)
-    tau = gravity_feedforward_ref(feet, com, weight, c["magnet"], anchors, axes, limit)
+    tau = gravity_feedforward_ref(feet, com, weight, c["magnet"], c["attached"], anchors, axes,
+                                  limit)  # fmt: skip
     return tau, feet, com, weight
 
 
@@ -72,8 +77,8 @@ def _kernel(c, limit):
     gravity_feedforward(
         body_q, f32(c["com_local"], wp.vec3), f32(c["mass"]), i32(c["start"]), c["B"],
         f32(c["gravity"], wp.vec3), i32(c["foot_body"]), c["foot_point"], f32(c["magnet"]),
-        i32(c["hinge_body"]), f32(c["anchor_local"], wp.vec3), f32(c["axis_local"], wp.vec3),
-        limit, out,
+        i32(c["attached"]), i32(c["hinge_body"]), f32(c["anchor_local"], wp.vec3),
+        f32(c["axis_local"], wp.vec3), limit, out,
     )  # fmt: skip
     return out.numpy()
 
@@ -88,6 +93,7 @@ def test_kernel_matches_twin_on_random_inputs(seed):
     np.testing.assert_allclose(got, ref, atol=2e-3 * scale, rtol=0)
     assert np.all(got[3] == 0.0)  # no stance foot: no torque
     assert np.all(got[1, 9:] == 0.0) and np.all(got[2, 3:9] == 0.0)  # swing legs: none
+    assert np.all(got[4, :3] == 0.0)  # commanded ON, not attached: none
 
 
 def test_kernel_clamps_to_the_limit():
@@ -106,7 +112,8 @@ def test_wrong_output_shape_is_refused():
             wp.zeros(len(c["mass"]), dtype=wp.transform), wp.zeros(len(c["mass"]), dtype=wp.vec3),
             wp.zeros(len(c["mass"]), dtype=wp.float32), wp.zeros(6, dtype=wp.int32), c["B"],
             wp.zeros(6, dtype=wp.vec3), wp.zeros((6, 4), dtype=wp.int32), c["foot_point"],
-            wp.zeros((6, 4), dtype=wp.float32), wp.zeros((6, 12), dtype=wp.int32),
+            wp.zeros((6, 4), dtype=wp.float32), wp.zeros((6, 4), dtype=wp.int32),
+            wp.zeros((6, 12), dtype=wp.int32),
             wp.zeros((6, 12), dtype=wp.vec3), wp.zeros((6, 12), dtype=wp.vec3), 1.0, bad,
         )  # fmt: skip
 
@@ -149,7 +156,8 @@ def test_torque_is_minus_jacobian_transpose_times_force():
     magnet = np.array([[1.0, 0.0, 0.0, 0.0]])
     weight = np.array([[3.0, -40.0, 0.0]])
     # one stance foot carries the whole weight (its moment cannot be balanced: damped LS)
-    tau = gravity_feedforward_ref(feet, x[None], weight, magnet, anchors, axes, 1e6, 1e-12)
+    tau = gravity_feedforward_ref(feet, x[None], weight, magnet, np.ones((1, 4)), anchors, axes,
+                                  1e6, 1e-12)  # fmt: skip
     f = stance_forces(feet, x[None], weight, magnet >= MAGNET_ON, 1e-12)[0, 0]
     np.testing.assert_allclose(f, weight[0], atol=1e-6)
     np.testing.assert_allclose(tau[0, :2], -jac.T @ f, rtol=1e-4, atol=1e-4)

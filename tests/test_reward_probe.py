@@ -50,6 +50,9 @@ def test_static_equilibrium_balances_weight_and_moment(probe_mod):
 def test_static_mpc_runs(probe_mod):
     doc = probe_mod.probe("mpc-static-ff", "pretrained", None, 2, 0.06, 1.0)
     assert doc["controller"] == "mpc-static-ff" and doc["mean_episode_steps"] == pytest.approx(3.0)
+    assert doc["gravity_feedforward"] is False
+    doc = probe_mod.probe("mpc-no-ff", "pretrained", None, 2, 0.06, 1.0, gravity_feedforward=True)
+    assert doc["gravity_feedforward"] is True
 
 
 def test_probe_reports_reward_terms_of_the_policy_env(probe_mod, tmp_path, capsys):

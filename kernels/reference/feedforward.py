@@ -1,6 +1,7 @@
 """NumPy twin of ``kernels.feedforward``: static gravity compensation of the stance legs.
 
-The stance feet (magnet commanded ON) carry the robot's weight in static equilibrium:
+The stance feet (magnet commanded ON and the foot attached, i.e. held by its EPM) carry
+the robot's weight in static equilibrium:
 the foot forces f_i (on the robot, world frame) are the damped minimum-norm solution of
 
     sum_i f_i = -m g,        sum_i r_i x f_i = 0,        r_i = x_i - c
@@ -54,14 +55,17 @@ def stance_forces(
 
 def gravity_feedforward(
     feet: np.ndarray, com: np.ndarray, weight: np.ndarray, magnet: np.ndarray,
-    anchors: np.ndarray, axes: np.ndarray, limit: float, damping: float = 1e-3,
+    attached: np.ndarray, anchors: np.ndarray, axes: np.ndarray, limit: float,
+    damping: float = 1e-3,
 ) -> np.ndarray:  # fmt: skip
     """Hinge torques (W, 12) [N m], leg-major, of the static gravity compensation.
 
-    ``magnet``: (W, 4) commands (stance where >= MAGNET_ON); ``anchors``, ``axes``: (W, 12, 3)
-    world anchor points and unit axes of the hinges (leg k owns hinges 3k..3k+2).
+    ``magnet``: (W, 4) commands, ``attached``: (W, 4) EPM attachment flags (stance where
+    the command is >= MAGNET_ON and the foot is attached: a foot in the air or switching
+    carries nothing); ``anchors``, ``axes``: (W, 12, 3) world anchor points and unit axes
+    of the hinges (leg k owns hinges 3k..3k+2).
     """
-    stance = magnet >= MAGNET_ON
+    stance = (magnet >= MAGNET_ON) & (attached != 0)
     f = stance_forces(feet, com, weight, stance, damping)
     leg = np.arange(12) // 3
     lever = feet[:, leg] - anchors  # (W, 12, 3)
