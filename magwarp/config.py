@@ -59,8 +59,9 @@ class SimConfig:
     gravity_feedforward: bool = False
     """Static gravity compensation: stance legs (magnet commanded ON and attached) get the
     joint torques -J^T f of the foot forces f that hold the robot's weight in static
-    equilibrium, added to the PD torque (kernels.feedforward; a controller's own feed-forward, e.g. the MPC's,
-    replaces it). Off: the paper's action space, PD targets only."""
+    equilibrium, added to the PD torque (kernels.feedforward; a controller's own
+    feed-forward, e.g. the MPC's, replaces it). Off: the paper's action space, PD targets
+    only."""
 
 
 @dataclass(frozen=True)
