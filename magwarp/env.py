@@ -23,6 +23,7 @@ import torch
 import warp as wp
 
 from magwarp.config import EnvConfig, patch_rects
+from magwarp.control.kinematics import quat_to_matrix
 from magwarp.errors import ConfigError, DeviceError
 from magwarp.kernels import adhesion as kadh
 from magwarp.kernels import commands as kcmd
@@ -329,9 +330,7 @@ class ClimbEnv:
             raise RuntimeError("expected one hinge per actuated DoF")
         x_c = m.joint_X_c.numpy()[joints]  # (p, q) of the joint frame in the child body
         axis = m.joint_axis.numpy()[dofs]
-        u, w = x_c[:, 3:6], x_c[:, 6:7]
-        t = 2.0 * np.cross(u, axis)
-        axis_child = axis + w * t + np.cross(u, t)  # the axis rotated into the child frame
+        axis_child = np.einsum("jab,jb->ja", quat_to_matrix(x_c[:, 3:7]), axis)
         shape = (W, 12, 3)
         self._ff_body_start = wp.array(start.astype(np.int32))
         self._ff_hinge_body = wp.array(

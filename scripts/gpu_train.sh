@@ -12,6 +12,8 @@ export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 export WARP_CACHE_PATH="${WARP_CACHE_PATH:-/tmp/warpcache}"
 CACHE="${CACHE:-.gpucache}"; OUT="${OUT:-/tmp/out}"; NAME="${NAME:-full}"; RUN="/tmp/run_$NAME"
 mkdir -p "$OUT" "$WARP_CACHE_PATH"
+# solver warnings and Warp's module-load lines, kept out of the logs
+NOISE="^Module\|linesearch\|warn_overflow\|limit reached"
 [ -f $CACHE/warpcache.tgz ] && tar xzf $CACHE/warpcache.tgz -C "$WARP_CACHE_PATH"
 nvidia-smi --query-gpu=name --format=csv,noheader | tee "$OUT/gpu.txt"
 python -m pip install -q --upgrade --no-deps --no-build-isolation --target /tmp/site . 2>&1 \
@@ -23,7 +25,7 @@ if [ -f "$CACHE/run_$NAME.tgz" ]; then
 fi
 # shellcheck disable=SC2086
 timeout -s INT -k 40 "${TRAIN_TIMEOUT:-420}" python -m magwarp.cli train "${args[@]}" ${EXTRA:-} 2>&1 \
-  | grep -v "^Module\|linesearch\|warn_overflow\|limit reached" | tail -60 > "$OUT/train_$NAME.log"
+  | grep -v "$NOISE" | tail -60 > "$OUT/train_$NAME.log"
 tail -5 "$OUT/train_$NAME.log"
 files=$(cd /tmp && find "run_$NAME" -type f ! -name 'iter_*.pt')
 for k in ${KEEP:-}; do [ -f "$RUN/checkpoints/$k" ] && files="$files run_$NAME/checkpoints/$k"; done
@@ -33,7 +35,6 @@ tar czf "$OUT/warpcache.tgz" -C "$WARP_CACHE_PATH" . 2>/dev/null
 if [ "${EVAL_EPISODES:-0}" -gt 0 ] && [ -f "$RUN/checkpoints/last.pt" ]; then
   timeout -k 10 "${EVAL_TIMEOUT:-150}" python -m magwarp.cli eval --policy "$RUN/checkpoints/last.pt" \
     --device cuda --episodes "$EVAL_EPISODES" --worlds "$EVAL_EPISODES" --label "$NAME" \
-    --json "$OUT/eval_$NAME.json" 2>&1 | grep -v "^Module\|linesearch\|warn_overflow\|limit reached" \
-    | tail -12
+    --json "$OUT/eval_$NAME.json" 2>&1 | grep -v "$NOISE" | tail -12
 fi
 ls -la "$OUT"

@@ -48,20 +48,12 @@ def static_equilibrium_forces(r: np.ndarray, stance: np.ndarray, weight: np.ndar
     """Minimum-norm foot forces (W, 4, 3) with sum f = weight and sum r x f = 0.
 
     ``r``: (W, 4, 3) feet minus COM; ``stance``: (W, 4) bool; ``weight``: (W, 3) the force
-    the feet must supply (-m g). Swing feet get zero.
+    the feet must supply (-m g). Swing feet get zero. The env kernel's NumPy twin without
+    damping: exact, and solvable because the MPC always has three or four stance feet.
     """
-    W = r.shape[0]
-    out = np.zeros((W, 4, 3))
-    for w in range(W):
-        legs = np.nonzero(stance[w])[0]
-        a = np.zeros((6, 3 * len(legs)))
-        for j, i in enumerate(legs):
-            x, y, z = r[w, i]
-            a[:3, 3 * j : 3 * j + 3] = np.eye(3)
-            a[3:, 3 * j : 3 * j + 3] = [[0.0, -z, y], [z, 0.0, -x], [-y, x, 0.0]]
-        f = np.linalg.pinv(a) @ np.r_[weight[w], 0.0, 0.0, 0.0]
-        out[w, legs] = f.reshape(-1, 3)
-    return out
+    from magwarp.kernels.reference.feedforward import stance_forces
+
+    return stance_forces(r, np.zeros((r.shape[0], 3)), weight, stance, damping=0.0)
 
 
 def _static_mpc():
