@@ -14,7 +14,11 @@ gravity over the stance feet (sum f = -m g, sum r x f = 0: no dynamics, no frict
 adhesion limits), the simplest feed-forward an env could give a policy; ``policy-clock``
 takes the magnet commands from the gait clock (``magwarp eval --magnets clock``);
 ``--gravity-feedforward`` turns on the env's own static gravity compensation (with
-``mpc-no-ff``: the MPC's PD targets on top of it). Bad
+``mpc-no-ff``: the MPC's PD targets on top of it); ``--contact estimator`` makes the
+magnets' contact recognition use the policy's estimator (as the policy's own rollouts
+do) instead of the controller's (the geometric contact for the MPC); ``--action-noise S``
+adds white Gaussian noise of std S (action units) to the 12 joint actions every step,
+as PPO's exploration does (the shipped policy's std is ~0.11). Bad
 input: one line on stderr, exit code 2.
 """
 
@@ -72,7 +76,8 @@ def _static_mpc():
 
 
 def probe(controller: str, policy: str, iteration: int | None, worlds: int, seconds: float,
-          p_attach: float, gravity_feedforward: bool = False) -> dict:  # fmt: skip
+          p_attach: float, gravity_feedforward: bool = False,
+          contact_source: str = "controller", action_noise: float = 0.0) -> dict:  # fmt: skip
     import torch
 
     from magwarp.env import ClimbEnv
@@ -100,7 +105,7 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
         "mpc-static-ff": _static_mpc,
     }[controller]()
     ctl.bind(env)
-    if controller.startswith("mpc"):
+    if controller.startswith("mpc") or contact_source == "estimator":
         pol.bind(env)  # the layout check, so that the reward is the policy's env's
     k = int(pol.ckpt["iteration"]) if iteration is None else iteration
     env.set_conditions(90.0, p_attach, seed=0)
@@ -111,9 +116,16 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
     ret = torch.zeros(W, dtype=torch.float64)
     steps = torch.zeros(W, dtype=torch.int64)
     terms = torch.zeros(len(env.term_names), dtype=torch.float64)
+    noise_gen = torch.Generator().manual_seed(0)
     with torch.inference_mode():
         for _ in range(T):
             actions, contact, *rest = ctl.act(env)
+            if action_noise > 0.0:
+                actions = actions.clone()
+                actions[:, :12] += action_noise * torch.randn(
+                    W, 12, generator=noise_gen).to(actions.device)  # fmt: skip
+            if contact_source == "estimator":
+                contact = pol.policy.act_inference(env.obs)[1]
             _, reward, done, extras = env.step(actions, contact_prob=contact,
                                                feedforward=rest[0] if rest else None)  # fmt: skip
             live = alive.to(torch.float64)
@@ -130,6 +142,8 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
         "iteration": k,
         "p_attach": p_attach,
         "gravity_feedforward": bool(env.cfg.sim.gravity_feedforward),
+        "contact": contact_source,
+        "action_noise": action_noise,
         "worlds": W,
         "horizon_s": T * env.control_dt,
         "mean_reward_per_step": float(ret.sum()) / n,
@@ -157,6 +171,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--p-attach", type=float, default=1.0)
     ap.add_argument("--gravity-feedforward", action="store_true",
                     help="turn on the env's static gravity compensation")  # fmt: skip
+    ap.add_argument("--contact", choices=("controller", "estimator"), default="controller",
+                    help="what the magnets' contact recognition uses")  # fmt: skip
+    ap.add_argument("--action-noise", type=float, default=0.0,
+                    help="std of white noise on the joint actions (action units)")  # fmt: skip
     ap.add_argument("--json", default=None)
     try:
         a = ap.parse_args(argv)
@@ -169,8 +187,10 @@ def main(argv: list[str] | None = None) -> int:
             raise MagwarpError("--worlds >= 1, --seconds > 0 and --p-attach in [0, 1]")
         if a.iteration is not None and a.iteration < 0:
             raise MagwarpError(f"--iteration must be >= 0, got {a.iteration}")
+        if not a.action_noise >= 0.0:
+            raise MagwarpError(f"--action-noise must be >= 0, got {a.action_noise}")
         out = probe(a.controller, a.policy, a.iteration, a.worlds, a.seconds, a.p_attach,
-                    a.gravity_feedforward)  # fmt: skip
+                    a.gravity_feedforward, a.contact, a.action_noise)  # fmt: skip
     except (MagwarpError, ValueError) as e:
         print(f"reward_probe: error: {e}", file=sys.stderr)
         return 2

@@ -69,9 +69,23 @@ def test_probe_reports_reward_terms_of_the_policy_env(probe_mod, tmp_path, capsy
     assert doc["mean_return"] == pytest.approx(doc["mean_reward_per_step"] * 3.0, rel=1e-9)
 
 
+def test_action_noise_and_estimator_contact_change_the_run_reproducibly(probe_mod):
+    def run(noise, contact="controller"):
+        return probe_mod.probe("mpc", "pretrained", None, 2, 0.1, 1.0, action_noise=noise,
+                               contact_source=contact)  # fmt: skip
+
+    clean, noisy, again = run(0.0), run(0.5), run(0.5)
+    assert noisy["action_noise"] == 0.5 and clean["action_noise"] == 0.0
+    assert noisy["mean_reward_per_step"] != clean["mean_reward_per_step"]
+    assert noisy["mean_reward_per_step"] == again["mean_reward_per_step"]  # seeded noise
+    est = run(0.0, "estimator")
+    assert est["contact"] == "estimator" and clean["contact"] == "controller"
+
+
 @pytest.mark.parametrize("args", [["--worlds", "0"], ["--iteration", "-1"],
                                   ["--policy", "/nonexistent.pt"], ["--controller", "x"],
-                                  ["--seconds", "0.013"]])  # fmt: skip
+                                  ["--seconds", "0.013"], ["--action-noise", "-1"],
+                                  ["--contact", "x"]])  # fmt: skip
 def test_bad_input_exit_2(probe_mod, args, capsys):
     assert probe_mod.main(args) == 2
     err = [ln for ln in capsys.readouterr().err.strip().splitlines() if "CUDA" not in ln]

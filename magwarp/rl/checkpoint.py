@@ -108,9 +108,13 @@ def save_checkpoint(path: str | os.PathLike, runner, extra: dict | None = None) 
     ``path`` (``os.replace``), then the directory is fsync'ed: a crash leaves either the
     old file or the new one, never a partial file. ``extra`` must be plain data.
     """
+    return save_checkpoint_data(path, checkpoint_dict(runner, extra))
+
+
+def save_checkpoint_data(path: str | os.PathLike, data: dict[str, Any]) -> Path:
+    """Write a checkpoint dict (``checkpoint_dict``'s shape) to ``path`` atomically."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    data = checkpoint_dict(runner, extra)
     fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp", dir=path.parent)
     try:
         with os.fdopen(fd, "wb") as f:

@@ -1,0 +1,146 @@
+"""MPC-guided pretraining: DAgger of the MPC's PD targets and magnets into a checkpoint's actor.
+
+    python scripts/mpc_pretrain.py --from RUN/checkpoints/iter_000450.pt --out OUT.pt \
+        [--worlds 32] [--rounds 4] [--steps 250] [--epochs 20] [--expert-share 1]
+        [--share-decay 0.5] [--p-attach 1] [--iteration K] [--seed 0] [--json PATH]
+
+Builds the env the checkpoint was trained in, on the wall (theta 90 deg) at ``--p-attach``
+with the curriculum at ``--iteration`` (default: the checkpoint's) and the env's static
+gravity feed-forward on (``env.sim.gravity_feedforward``): with it the MPC's PD targets
+alone walk the wall (docs/results.md, "The reward prefers walking"). The MPC is the expert
+(its own feed-forward torques are not applied, so the student learns in its own action
+space) and ``magwarp.rl.imitation.dagger`` fits the actor's mean to its actions and the
+state estimator to the env's targets. Writes ``--out`` atomically: the input checkpoint
+with the new actor and estimator, the feed-forward turned on
+in its training config (so ``magwarp train --resume`` and ``magwarp eval`` use it) and the
+per-round statistics under ``extra["imitation"]``. Bad input: one line on stderr, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def pretrain(src: Path, out: Path, worlds: int, rounds: int, steps: int, epochs: int,
+             p_attach: float, iteration: int | None, seed: int, expert_share: float = 1.0,
+             share_decay: float = 0.5) -> dict:  # fmt: skip
+    from magwarp.config import config_hash
+    from magwarp.control.mpc import MPCController
+    from magwarp.env import ClimbEnv
+    from magwarp.evaluation.runner import PolicyController, check_device
+    from magwarp.rl.checkpoint import save_checkpoint_data
+    from magwarp.rl.imitation import ImitationSettings, dagger
+    from magwarp.train import _config_json, config_from_json
+
+    if out.resolve() == src.resolve():
+        raise ValueError("--out must differ from --from (the source checkpoint is kept)")
+    settings = ImitationSettings(rounds=rounds, steps_per_round=steps, epochs=epochs,
+                                 expert_share=expert_share, share_decay=share_decay)  # fmt: skip
+    settings.validate()
+    check_device("cpu")
+    student = PolicyController(src)
+    if student.train_env is None:
+        raise ValueError(f"{src} has no training config (not written by magwarp train)")
+    base = student.train_env
+    env_cfg = dataclasses.replace(
+        base, num_worlds=worlds, device="cpu", theta_deg=90.0, p_attach=p_attach, seed=seed,
+        sim=dataclasses.replace(base.sim, gravity_feedforward=True),
+    )  # fmt: skip
+    env = ClimbEnv(env_cfg)
+    student.bind(env)
+    student.policy.train()
+    k = int(student.ckpt["iteration"]) if iteration is None else iteration
+    env.set_iteration(k)
+    env.reset()
+    expert = MPCController()
+    expert.bind(env)
+
+    def log(row) -> None:
+        print(json.dumps(dataclasses.asdict(row)), flush=True)
+
+    t0 = time.perf_counter()
+    stats = dagger(student.policy, env, expert, settings, seed=seed, log=log)
+    wall = time.perf_counter() - t0
+
+    ckpt = copy.copy(student.ckpt)
+    for key, module in (("actor_critic", student.policy.actor_critic),
+                        ("estimator", student.policy.estimator)):  # fmt: skip
+        ckpt[key] = {k: v.detach().cpu().clone() for k, v in module.state_dict().items()}
+    extra = dict(ckpt["extra"])
+    saved = json.loads(extra["config"])
+    cfg = config_from_json(extra["config"])
+    cfg = dataclasses.replace(cfg, env=dataclasses.replace(
+        cfg.env, sim=dataclasses.replace(cfg.env.sim, gravity_feedforward=True)))  # fmt: skip
+    extra["config"] = _config_json(cfg, str(saved.get("preset", "custom")))
+    extra["config_hash"] = config_hash(cfg)
+    report = {
+        "source": str(src),
+        "expert": "mpc (PD targets and magnets; its feed-forward torques not applied)",
+        "worlds": worlds,
+        "iteration": k,
+        "p_attach": p_attach,
+        "seed": seed,
+        "settings": dataclasses.asdict(settings),
+        "rounds": [dataclasses.asdict(s) for s in stats],
+        "wall_s": wall,
+    }
+    extra["imitation"] = json.dumps(report)
+    ckpt["extra"] = extra
+    save_checkpoint_data(out, ckpt)
+    return report
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, not argparse's usage block
+        print(f"mpc_pretrain: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _Parser(description=__doc__.splitlines()[0])
+    ap.add_argument("--from", dest="src", required=True, help="a magwarp train checkpoint")
+    ap.add_argument("--out", required=True, help="the pretrained checkpoint to write")
+    ap.add_argument("--worlds", type=int, default=32)
+    ap.add_argument("--rounds", type=int, default=4)
+    ap.add_argument("--steps", type=int, default=250, help="control steps per round")
+    ap.add_argument("--epochs", type=int, default=20)
+    ap.add_argument("--expert-share", type=float, default=1.0,
+                    help="probability that the expert acts, first round")  # fmt: skip
+    ap.add_argument("--share-decay", type=float, default=0.5,
+                    help="factor on --expert-share per round")  # fmt: skip
+    ap.add_argument("--p-attach", type=float, default=1.0)
+    ap.add_argument("--iteration", type=int, default=None)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None, help="also write the report here")
+    try:
+        a = ap.parse_args(argv)
+    except SystemExit as e:  # --help (0) or a bad option (2, already printed)
+        return int(e.code or 0)
+    from magwarp.errors import MagwarpError
+
+    try:
+        if a.worlds < 1 or not 0.0 <= a.p_attach <= 1.0:
+            raise MagwarpError("--worlds >= 1 and --p-attach in [0, 1]")
+        if a.iteration is not None and a.iteration < 0:
+            raise MagwarpError(f"--iteration must be >= 0, got {a.iteration}")
+        report = pretrain(Path(a.src), Path(a.out), a.worlds, a.rounds, a.steps, a.epochs,
+                          a.p_attach, a.iteration, a.seed, a.expert_share,
+                          a.share_decay)  # fmt: skip
+    except (MagwarpError, ValueError) as e:
+        print(f"mpc_pretrain: error: {e}", file=sys.stderr)
+        return 2
+    if a.json:
+        with open(a.json, "w") as f:
+            f.write(json.dumps(report, indent=2) + "\n")
+    print(f"wrote {a.out} ({report['wall_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
