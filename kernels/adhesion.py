@@ -269,7 +269,8 @@ def _face_force_kernel(
                     mag = pf0 * wk
             else:
                 mag = wk * _gap_force(p[2], pf0, pg0, plam, law)
-            if approach_limit != 0 and p[2] > zero:
+            # approach_limit 1: every raised point; 2: only while the foot touches nowhere
+            if approach_limit != 0 and p[2] > zero and (approach_limit == 1 or contact[w, i] == 0):
                 # speculative bound: no more pull than closes this point's gap in one step
                 closing = -(v_com + wp.cross(omega, p - com_w))[2]
                 cap = wk * m_foot * ((p[2] + approach_allowance) / dt - closing) / dt
@@ -678,7 +679,8 @@ def adhesion_step(
             each applying foot's wrench is ADDED (atomic).
         body_qd: (B,) spatial_vector twists (v_com, omega), world; body_mass: (B,) [kg].
             Required with ``cfg.approach_limit``: a sample point above the surface gets at
-            most the pull that closes its gap in one step (see the twin's docstring).
+            most the pull that closes its gap in one step (see the twin's docstring); with
+            ``cfg.approach_limit_in_contact`` False only while its foot touches nowhere.
         params: optional float32 (3,) device array [f0, g0, lam] replacing ``cfg.f0``,
             ``cfg.g0``, ``cfg.lam`` (so a ``wp.Tape`` gives their gradients).
 
@@ -690,7 +692,9 @@ def adhesion_step(
     """
     W = foot_body.shape[0]
     dev = body_q.device
-    limit = int(bool(cfg.approach_limit))
+    limit = 0
+    if cfg.approach_limit:
+        limit = 1 if cfg.approach_limit_in_contact else 2
     if limit and (body_qd is None or body_mass is None):
         raise ValueError("cfg.approach_limit needs body_qd and body_mass")
     wp.launch(

@@ -86,6 +86,13 @@ class AdhesionSettings:
     approach_limit: bool = True
     """Cap the pull on sample points above the surface to what closes their gap in one
     physics step (a speculative bound: a discrete step never drives a foot through)."""
+    approach_allowance: float = 0.5e-3
+    """[m] overshoot the capped pull may cause in one step (larger: more pull on raised
+    points, deeper penetration)."""
+    approach_limit_in_contact: bool = True
+    """Keep that cap on a foot that already touches (True), or cap only feet that touch
+    nowhere (False): then a tilted stance foot keeps the gap law's pull on its raised
+    points instead of peeling open (docs/adhesion.md, "Approach limit")."""
     patches: str = ""
     """Non-ferromagnetic rectangles 'x0:y0:x1:y1[,...]' [m], shared by all worlds."""
     file: str = ""

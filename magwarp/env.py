@@ -84,6 +84,8 @@ def adhesion_config(cfg: EnvConfig) -> ref_adh.AdhesionConfig:
         f0 = fitted.get("f0", f0)
         g0 = fitted.get("g0", g0)
         lam = fitted.get("lam", lam)
+    if not a.approach_allowance >= 0.0:
+        raise ConfigError(f"adhesion.approach_allowance must be >= 0, got {a.approach_allowance}")
     return ref_adh.AdhesionConfig(
         law=_choice(_LAWS, law, "adhesion.law"),
         f0=f0,
@@ -97,6 +99,8 @@ def adhesion_config(cfg: EnvConfig) -> ref_adh.AdhesionConfig:
         epm_rule=_choice(_RULES, a.epm_rule, "adhesion.epm_rule"),
         hw_release_time=a.hw_release_time,
         approach_limit=a.approach_limit,
+        approach_allowance=a.approach_allowance,
+        approach_limit_in_contact=a.approach_limit_in_contact,
     )
 
 

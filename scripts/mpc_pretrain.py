@@ -1,6 +1,6 @@
 """MPC-guided pretraining: DAgger of the MPC's PD targets and magnets into a checkpoint's actor.
 
-    python scripts/mpc_pretrain.py --from RUN/checkpoints/iter_000450.pt --out OUT.pt \
+    python scripts/mpc_pretrain.py --from RUN/checkpoints/iter_000450.pt|pretrained --out OUT.pt \
         [--worlds 32] [--rounds 4] [--steps 250] [--epochs 20] [--expert-share 1]
         [--share-decay 0.5] [--p-attach 1] [--iteration K] [--seed 0] [--json PATH]
 
@@ -38,6 +38,10 @@ def pretrain(src: Path, out: Path, worlds: int, rounds: int, steps: int, epochs:
     from magwarp.rl.imitation import ImitationSettings, dagger
     from magwarp.train import _config_json, config_from_json
 
+    if str(src) == "pretrained":
+        from magwarp.pretrained import pretrained_checkpoint
+
+        src = pretrained_checkpoint()
     if out.resolve() == src.resolve():
         raise ValueError("--out must differ from --from (the source checkpoint is kept)")
     settings = ImitationSettings(rounds=rounds, steps_per_round=steps, epochs=epochs,
@@ -104,7 +108,8 @@ class _Parser(argparse.ArgumentParser):
 
 def main(argv: list[str] | None = None) -> int:
     ap = _Parser(description=__doc__.splitlines()[0])
-    ap.add_argument("--from", dest="src", required=True, help="a magwarp train checkpoint")
+    ap.add_argument("--from", dest="src", required=True,
+                    help="a magwarp train checkpoint, or pretrained")  # fmt: skip
     ap.add_argument("--out", required=True, help="the pretrained checkpoint to write")
     ap.add_argument("--worlds", type=int, default=32)
     ap.add_argument("--rounds", type=int, default=4)

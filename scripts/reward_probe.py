@@ -18,7 +18,10 @@ takes the magnet commands from the gait clock (``magwarp eval --magnets clock``)
 magnets' contact recognition use the policy's estimator (as the policy's own rollouts
 do) instead of the controller's (the geometric contact for the MPC); ``--action-noise S``
 adds white Gaussian noise of std S (action units) to the 12 joint actions every step,
-as PPO's exploration does (the shipped policy's std is ~0.11). Bad
+as PPO's exploration does (the shipped policy's std is ~0.11); ``--set KEY=VALUE`` overrides
+an env field (docs/config.md names without the ``env.`` prefix, e.g.
+``adhesion.approach_limit_in_contact=false``). The report includes the deepest point of an
+attached foot below the surface over the live control steps. Bad
 input: one line on stderr, exit code 2.
 """
 
@@ -77,7 +80,8 @@ def _static_mpc():
 
 def probe(controller: str, policy: str, iteration: int | None, worlds: int, seconds: float,
           p_attach: float, gravity_feedforward: bool = False,
-          contact_source: str = "controller", action_noise: float = 0.0) -> dict:  # fmt: skip
+          contact_source: str = "controller", action_noise: float = 0.0,
+          overrides: tuple[str, ...] = ()) -> dict:  # fmt: skip
     import torch
 
     from magwarp.env import ClimbEnv
@@ -95,6 +99,10 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
     cfg = eval_env_config(pol.base_env_config(), opts, False, 90.0, p_attach)
     if gravity_feedforward:  # the env's static gravity compensation (docs/env.md)
         cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, gravity_feedforward=True))
+    if overrides:
+        from magwarp.config import apply_overrides
+
+        cfg = apply_overrides(cfg, list(overrides))
     check_device("cpu")
     env = ClimbEnv(cfg)
     ctl = {
@@ -117,6 +125,8 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
     steps = torch.zeros(W, dtype=torch.int64)
     terms = torch.zeros(len(env.term_names), dtype=torch.float64)
     noise_gen = torch.Generator().manual_seed(0)
+    deepest = 0.0
+    import warp as wp
     with torch.inference_mode():
         for _ in range(T):
             actions, contact, *rest = ctl.act(env)
@@ -128,6 +138,10 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
                 contact = pol.policy.act_inference(env.obs)[1]
             _, reward, done, extras = env.step(actions, contact_prob=contact,
                                                feedforward=rest[0] if rest else None)  # fmt: skip
+            gap = wp.to_torch(env.adhesion.min_gap).cpu()
+            held = (wp.to_torch(env.adhesion.attached).cpu() == 1) & alive[:, None]
+            if bool(held.any()):
+                deepest = max(deepest, -float(gap[held].min()))
             live = alive.to(torch.float64)
             ret += reward.to(torch.float64) * live
             steps += alive.to(torch.int64)
@@ -144,6 +158,8 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
         "gravity_feedforward": bool(env.cfg.sim.gravity_feedforward),
         "contact": contact_source,
         "action_noise": action_noise,
+        "overrides": list(overrides),
+        "deepest_attached_foot_mm": 1e3 * deepest,
         "worlds": W,
         "horizon_s": T * env.control_dt,
         "mean_reward_per_step": float(ret.sum()) / n,
@@ -175,6 +191,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="what the magnets' contact recognition uses")  # fmt: skip
     ap.add_argument("--action-noise", type=float, default=0.0,
                     help="std of white noise on the joint actions (action units)")  # fmt: skip
+    ap.add_argument("--set", dest="overrides", action="append", default=[],
+                    metavar="KEY=VALUE", help="override an env field (repeatable)")  # fmt: skip
     ap.add_argument("--json", default=None)
     try:
         a = ap.parse_args(argv)
@@ -190,7 +208,8 @@ def main(argv: list[str] | None = None) -> int:
         if not a.action_noise >= 0.0:
             raise MagwarpError(f"--action-noise must be >= 0, got {a.action_noise}")
         out = probe(a.controller, a.policy, a.iteration, a.worlds, a.seconds, a.p_attach,
-                    a.gravity_feedforward, a.contact, a.action_noise)  # fmt: skip
+                    a.gravity_feedforward, a.contact, a.action_noise,
+                    tuple(a.overrides))  # fmt: skip
     except (MagwarpError, ValueError) as e:
         print(f"reward_probe: error: {e}", file=sys.stderr)
         return 2

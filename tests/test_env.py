@@ -170,3 +170,20 @@ def test_gravity_follows_theta():
     g = env.model.gravity.numpy()[:2]
     np.testing.assert_allclose(g, [[-9.81, 0, 0]] * 2, atol=1e-5)
     wp.synchronize()
+
+
+def test_adhesion_approach_settings_reach_the_kernel_config():
+    from magwarp.config import AdhesionSettings
+    from magwarp.env import adhesion_config
+    from magwarp.errors import ConfigError
+
+    def kernel_cfg(**kw):
+        return adhesion_config(EnvConfig(adhesion=dataclasses.replace(AdhesionSettings(), **kw)))
+
+    default = kernel_cfg()
+    assert default.approach_limit and default.approach_limit_in_contact
+    assert default.approach_allowance == pytest.approx(0.5e-3)
+    got = kernel_cfg(approach_allowance=2e-3, approach_limit_in_contact=False)
+    assert got.approach_allowance == pytest.approx(2e-3) and not got.approach_limit_in_contact
+    with pytest.raises(ConfigError, match="approach_allowance"):
+        kernel_cfg(approach_allowance=-1e-3)

@@ -237,6 +237,9 @@ CONFIGS = {
     "ideal": AdhesionConfig(mode=MODE_IDEAL),
     "hardware": AdhesionConfig(epm_rule=RULE_HARDWARE),
     "approach_limit": AdhesionConfig(approach_limit=True),
+    "approach_limit_free_contact": AdhesionConfig(
+        approach_limit=True, approach_limit_in_contact=False
+    ),
 }
 
 
@@ -558,6 +561,37 @@ def test_approach_limit_caps_pull_of_a_hovering_foot():
     sc.body_qd[:, 2] = -(1.0e-3 + cfg.approach_allowance) / DT
     got, _ = sc.step(cfg)
     np.testing.assert_allclose(got["force_n"], 0.0, atol=1e-2)
+
+
+def test_approach_limit_in_contact_off_keeps_the_pull_of_a_tilted_stance_foot():
+    """A foot on its rim (tilted 1 deg, touching): the per-point cap takes most of the pull of
+    its raised points; with approach_limit_in_contact=False it gets the plain gap law, while
+    a hovering foot is capped either way."""
+    capped = AdhesionConfig(approach_limit=True)
+    free = AdhesionConfig(approach_limit=True, approach_limit_in_contact=False)
+    plain = AdhesionConfig(approach_limit=False)
+
+    def force(cfg, pose):
+        sc = attached_scene()
+        sc.body_qd[:] = 0.0
+        sc.body_mass[:] = 0.2
+        sc.set_feet(np.tile(pose, (1, 4, 1)))
+        got, _ = sc.step(cfg)
+        return got["force_n"][0], got["contact"][0]
+
+    tilted = pose_on_rim(np.radians(1.0))
+    f_cap, contact = force(capped, tilted)
+    f_free, _ = force(free, tilted)
+    f_plain, _ = force(plain, tilted)
+    assert (contact == 1).all()
+    np.testing.assert_allclose(f_free, f_plain, rtol=1e-5)
+    assert (f_cap < 0.5 * f_plain).all()
+    hover = pose_on_rim(0.0, lift=0.6e-3)  # just beyond the contact tolerance
+    h_cap, h_contact = force(capped, hover)
+    h_free, _ = force(free, hover)
+    assert (h_contact == 0).all()
+    np.testing.assert_allclose(h_free, h_cap, rtol=1e-6)
+    assert (h_free < 0.5 * force(plain, hover)[0]).all()
 
 
 def test_placed_reset_draws_immediately_and_matches_twin():

@@ -69,4 +69,5 @@ def test_refuses_to_overwrite_its_source(script, tmp_path, capsys):
 
     src = pretrained_checkpoint()
     assert script.main(["--from", str(src), "--out", str(src)]) == 2
+    assert script.main(["--from", "pretrained", "--out", str(src)]) == 2
     assert "--out must differ" in capsys.readouterr().err

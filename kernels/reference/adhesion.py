@@ -129,6 +129,9 @@ class AdhesionConfig:
     recognition_threshold: float = 0.5  # c~ >= this: contact recognised
     approach_limit: bool = False  # cap the pull on points not yet touching (docs/adhesion.md)
     approach_allowance: float = 0.5e-3  # [m] penetration the capped pull may cause
+    # False: the cap applies only while no point of the foot touches (an approaching foot);
+    # a foot in contact then gets the full law on its raised points (docs/adhesion.md)
+    approach_limit_in_contact: bool = True
 
 
 def new_adhesion_state_ref(num_worlds: int) -> dict[str, np.ndarray]:
@@ -244,7 +247,9 @@ def adhesion_step_ref(
             used only with ``cfg.approach_limit``: a point above the surface (g > 0) gets at
             most ``w m ((g + allowance) / dt - s) / dt`` (s = its closing speed): the pull
             that closes its gap in one step with at most ``cfg.approach_allowance`` of
-            overshoot, so a discrete step never drives the foot through the surface.
+            overshoot, so a discrete step never drives the foot through the surface. With
+            ``cfg.approach_limit_in_contact`` False only feet with no point touching
+            (``contact`` 0) are capped.
 
     Returns:
         ``(new_state, body_f)``: the updated state dict (same fields, outputs included,
@@ -322,7 +327,10 @@ def adhesion_step_ref(
         closing = -v_pt[..., 2]
         m_pt = w * np.asarray(body_mass, np.float64)[fb][..., None]
         cap = np.maximum(m_pt * ((z + cfg.approach_allowance) / dt - closing) / dt, 0.0)
-        per_pt = np.where(z > 0.0, np.minimum(per_pt, cap), per_pt)
+        capped = z > 0.0
+        if not cfg.approach_limit_in_contact:
+            capped = capped & (contact[..., None] == 0)
+        per_pt = np.where(capped, np.minimum(per_pt, cap), per_pt)
     worlds = np.broadcast_to(np.arange(W)[:, None, None], z.shape)
     per_pt = np.where(_points_in_patches(pts[..., :2], worlds, patches, patch_world), 0.0, per_pt)
     per_pt = np.where(apply[..., None], per_pt, 0.0)
