@@ -1,12 +1,14 @@
 #!/usr/bin/env bash
 # One bounded training call on a lent CUDA host (after the .gpuwheels chunks are installed).
 #   NAME=full ITERS=N [PRESET=gpu] [EXTRA="--no-probabilistic ..."] [TRAIN_TIMEOUT=s] \
-#     [KEEP="iter_000450.pt ..."] [EVAL_EPISODES=100] bash scripts/gpu_train.sh
+#     [KEEP="iter_000450.pt ..."] [EVAL_EPISODES=100] [EVAL_EXTRA="--set ..."] \
+#     bash scripts/gpu_train.sh
 # Resumes from $CACHE/run_$NAME.tgz when it is carried (the run folder of the previous
 # call), else starts fresh. Writes $OUT/run_$NAME.tgz (config, metrics.csv, events,
 # checkpoints/last.pt and the numbered checkpoints named in KEEP), $OUT/train_$NAME.log and
 # $OUT/warpcache.tgz. EVAL_EPISODES=N then evaluates last.pt on the GPU (magwarp eval, N
-# episodes at p_attach 1.0 and 0.85, at most EVAL_TIMEOUT s) into $OUT/eval_$NAME.json.
+# episodes at p_attach 1.0 and 0.85, at most EVAL_TIMEOUT s) into $OUT/eval_$NAME.json;
+# EVAL_EXTRA goes to that eval (e.g. an env override the run trained with, without env.).
 set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 export WARP_CACHE_PATH="${WARP_CACHE_PATH:-/tmp/warpcache}"
@@ -32,9 +34,10 @@ for k in ${KEEP:-}; do [ -f "$RUN/checkpoints/$k" ] && files="$files run_$NAME/c
 # shellcheck disable=SC2086
 (cd /tmp && tar czf "$OUT/run_$NAME.tgz" $files)
 tar czf "$OUT/warpcache.tgz" -C "$WARP_CACHE_PATH" . 2>/dev/null
+# shellcheck disable=SC2086
 if [ "${EVAL_EPISODES:-0}" -gt 0 ] && [ -f "$RUN/checkpoints/last.pt" ]; then
   timeout -k 10 "${EVAL_TIMEOUT:-150}" python -m magwarp.cli eval --policy "$RUN/checkpoints/last.pt" \
     --device cuda --episodes "$EVAL_EPISODES" --worlds "$EVAL_EPISODES" --label "$NAME" \
-    --json "$OUT/eval_$NAME.json" 2>&1 | grep -v "$NOISE" | tail -12
+    --json "$OUT/eval_$NAME.json" ${EVAL_EXTRA:-} 2>&1 | grep -v "$NOISE" | tail -12
 fi
 ls -la "$OUT"
