@@ -124,6 +124,25 @@ def _batches(n: int, size: int, generator: torch.Generator):
         yield order[start : start + size]
 
 
+def _epochs(
+    optimizer: torch.optim.Optimizer, n: int, settings: ImitationSettings,
+    generator: torch.Generator, batch_loss: Callable[[torch.Tensor], torch.Tensor],
+) -> float:  # fmt: skip
+    """``settings.epochs`` passes of mini-batch steps on ``batch_loss(indices)``; returns the
+    last pass's mean loss."""
+    last = float("nan")
+    for _ in range(settings.epochs):
+        total = 0.0
+        for idx in _batches(n, settings.batch_size, generator):
+            loss = batch_loss(idx)
+            optimizer.zero_grad()
+            loss.backward()
+            optimizer.step()
+            total += float(loss.detach()) * idx.numel()
+        last = total / n
+    return last
+
+
 def fit_estimator(
     policy: ConcurrentPolicy, optimizer: torch.optim.Optimizer, obs: torch.Tensor,
     targets: torch.Tensor, settings: ImitationSettings, generator: torch.Generator,
@@ -132,18 +151,12 @@ def fit_estimator(
     with torch.no_grad():
         obs_n = policy.obs_normalizer(obs)
     ones = torch.ones(obs.shape[0])
-    last = float("nan")
-    for _ in range(settings.epochs):
-        total = 0.0
-        for idx in _batches(obs.shape[0], settings.batch_size, generator):
-            v, h, c = estimator_losses(policy.estimator(obs_n[idx]), targets[idx], ones[idx])
-            loss = v + settings.estimator_height_weight * h + c
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            total += float(loss.detach()) * idx.numel()
-        last = total / obs.shape[0]
-    return last
+
+    def batch_loss(idx: torch.Tensor) -> torch.Tensor:
+        v, h, c = estimator_losses(policy.estimator(obs_n[idx]), targets[idx], ones[idx])
+        return v + settings.estimator_height_weight * h + c
+
+    return _epochs(optimizer, obs.shape[0], settings, generator, batch_loss)
 
 
 def contact_accuracy(policy: ConcurrentPolicy, obs: torch.Tensor, targets: torch.Tensor) -> float:
@@ -160,17 +173,11 @@ def fit(
     """Epochs of minibatch regression of the actor's mean; returns the last epoch's loss."""
     actor = policy.actor_critic.actor
     weights = action_weights(targets.shape[1], settings.magnet_weight).to(inputs.device)
-    last = float("nan")
-    for _ in range(settings.epochs):
-        total = 0.0
-        for idx in _batches(inputs.shape[0], settings.batch_size, generator):
-            loss = imitation_loss(actor(inputs[idx]), targets[idx], weights)
-            optimizer.zero_grad()
-            loss.backward()
-            optimizer.step()
-            total += float(loss.detach()) * idx.numel()
-        last = total / inputs.shape[0]
-    return last
+
+    def batch_loss(idx: torch.Tensor) -> torch.Tensor:
+        return imitation_loss(actor(inputs[idx]), targets[idx], weights)
+
+    return _epochs(optimizer, inputs.shape[0], settings, generator, batch_loss)
 
 
 def magnet_agreement(
