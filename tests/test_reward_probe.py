@@ -2,22 +2,16 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
-
-SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "reward_probe.py"
+from conftest import load_script
 
 
 @pytest.fixture(scope="module")
 def probe_mod():
-    spec = importlib.util.spec_from_file_location("reward_probe", SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("reward_probe")
 
 
 def test_mpc_without_feedforward_drops_the_torques(probe_mod):
