@@ -555,7 +555,7 @@ class ClimbEnv:
             kff.gravity_feedforward(
                 self.state_0.body_q, self.model.body_com, self.model.body_mass,
                 self._ff_body_start, self.rl.bodies_per_world, self.model.gravity,
-                self._foot_body, self.rl.face_center, b.magnet, self.adhesion.attached,
+                self._foot_body, self._face_center, b.magnet, self.adhesion.attached,
                 self._ff_hinge_body,
                 self._ff_hinge_anchor, self._ff_hinge_axis, self.robot.actuator.effort_limit,
                 b.feedforward,

@@ -114,7 +114,7 @@ def policy_metadata(ckpt: dict[str, Any], env_cfg, config_text: str, ablation, p
         "nominal_q": json.dumps([float(v) for v in nominal_joint_angles(load_params())]),
         "action_scale": sim.action_scale,
         "action_clip": sim.action_clip,
-        "gravity_feedforward": bool(getattr(sim, "gravity_feedforward", False)),
+        "gravity_feedforward": bool(sim.gravity_feedforward),
         "control_dt": control_dt,
         "control_rate_hz": 1.0 / control_dt,
         "magnet_threshold": 0.5,

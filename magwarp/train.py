@@ -491,7 +491,8 @@ def prepare_out_dir(out: Path, resuming: bool) -> Path:
     return out
 
 
-def _config_json(cfg: TrainConfig, preset: str) -> str:
+def config_json(cfg: TrainConfig, preset: str) -> str:
+    """The config.json text: preset, ablation, config hash, magwarp version, full config."""
     from magwarp import __version__
 
     doc = {
@@ -710,7 +711,7 @@ def checkpoint_extra(session: Session) -> dict[str, Any]:
         "curriculum_iteration": int(runner.iteration),
         "warp_rng": torch.from_numpy(env.buf.rng.numpy().astype(np.int64)),
         "obs_layout_hash": env.layout.hash(),
-        "config": _config_json(session.cfg, session.preset),
+        "config": config_json(session.cfg, session.preset),
         "config_hash": config_hash(session.cfg),
         "preset": session.preset,
         "num_worlds": int(env.num_worlds),
@@ -813,7 +814,7 @@ def _train_session(
     def prepare() -> Path:
         out = opts.out if opts.out is not None else default_out_dir(preset, opts.resume)
         out = prepare_out_dir(Path(out), resuming=ckpt is not None)
-        (out / "config.json").write_text(_config_json(cfg, preset) + "\n")
+        (out / "config.json").write_text(config_json(cfg, preset) + "\n")
         return out
 
     out = prepare() if comm is None else comm.run_on_main(prepare)
@@ -894,6 +895,7 @@ __all__ = [
     "build_session",
     "checkpoint_extra",
     "config_from_json",
+    "config_json",
     "config_markdown",
     "preset_config",
     "resolve_config",

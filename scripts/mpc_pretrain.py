@@ -36,7 +36,7 @@ def pretrain(src: Path, out: Path, worlds: int, rounds: int, steps: int, epochs:
     from magwarp.evaluation.runner import PolicyController, check_device
     from magwarp.rl.checkpoint import save_checkpoint_data
     from magwarp.rl.imitation import ImitationSettings, dagger
-    from magwarp.train import _config_json, config_from_json
+    from magwarp.train import config_from_json, config_json
 
     if str(src) == "pretrained":
         from magwarp.pretrained import pretrained_checkpoint
@@ -58,7 +58,6 @@ def pretrain(src: Path, out: Path, worlds: int, rounds: int, steps: int, epochs:
     )  # fmt: skip
     env = ClimbEnv(env_cfg)
     student.bind(env)
-    student.policy.train()
     k = int(student.ckpt["iteration"]) if iteration is None else iteration
     env.set_iteration(k)
     env.reset()
@@ -77,11 +76,10 @@ def pretrain(src: Path, out: Path, worlds: int, rounds: int, steps: int, epochs:
                         ("estimator", student.policy.estimator)):  # fmt: skip
         ckpt[key] = {k: v.detach().cpu().clone() for k, v in module.state_dict().items()}
     extra = dict(ckpt["extra"])
-    saved = json.loads(extra["config"])
     cfg = config_from_json(extra["config"])
     cfg = dataclasses.replace(cfg, env=dataclasses.replace(
         cfg.env, sim=dataclasses.replace(cfg.env.sim, gravity_feedforward=True)))  # fmt: skip
-    extra["config"] = _config_json(cfg, str(saved.get("preset", "custom")))
+    extra["config"] = config_json(cfg, student.preset or "custom")
     extra["config_hash"] = config_hash(cfg)
     report = {
         "source": str(src),

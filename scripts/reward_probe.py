@@ -83,6 +83,7 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
           contact_source: str = "controller", action_noise: float = 0.0,
           overrides: tuple[str, ...] = ()) -> dict:  # fmt: skip
     import torch
+    import warp as wp
 
     from magwarp.env import ClimbEnv
     from magwarp.evaluation.runner import (
@@ -113,7 +114,7 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
         "mpc-static-ff": _static_mpc,
     }[controller]()
     ctl.bind(env)
-    if controller.startswith("mpc") or contact_source == "estimator":
+    if controller.startswith("mpc"):
         pol.bind(env)  # the layout check, so that the reward is the policy's env's
     k = int(pol.ckpt["iteration"]) if iteration is None else iteration
     env.set_conditions(90.0, p_attach, seed=0)
@@ -125,8 +126,8 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
     steps = torch.zeros(W, dtype=torch.int64)
     terms = torch.zeros(len(env.term_names), dtype=torch.float64)
     noise_gen = torch.Generator().manual_seed(0)
-    deepest = 0.0
-    import warp as wp
+    min_gap, attached = wp.to_torch(env.adhesion.min_gap), wp.to_torch(env.adhesion.attached)
+    lowest = torch.tensor(0.0)  # lowest face point of an attached foot [m], <= 0
     with torch.inference_mode():
         for _ in range(T):
             actions, contact, *rest = ctl.act(env)
@@ -134,14 +135,12 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
                 actions = actions.clone()
                 actions[:, :12] += action_noise * torch.randn(
                     W, 12, generator=noise_gen).to(actions.device)  # fmt: skip
-            if contact_source == "estimator":
+            if contact_source == "estimator" and contact is None:  # a policy's already is
                 contact = pol.policy.act_inference(env.obs)[1]
             _, reward, done, extras = env.step(actions, contact_prob=contact,
                                                feedforward=rest[0] if rest else None)  # fmt: skip
-            gap = wp.to_torch(env.adhesion.min_gap).cpu()
-            held = (wp.to_torch(env.adhesion.attached).cpu() == 1) & alive[:, None]
-            if bool(held.any()):
-                deepest = max(deepest, -float(gap[held].min()))
+            held = (attached == 1) & alive[:, None]
+            lowest = torch.minimum(lowest, torch.where(held, min_gap, 0.0).min())
             live = alive.to(torch.float64)
             ret += reward.to(torch.float64) * live
             steps += alive.to(torch.int64)
@@ -159,7 +158,7 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
         "contact": contact_source,
         "action_noise": action_noise,
         "overrides": list(overrides),
-        "deepest_attached_foot_mm": 1e3 * deepest,
+        "deepest_attached_foot_mm": -1e3 * float(lowest),
         "worlds": W,
         "horizon_s": T * env.control_dt,
         "mean_reward_per_step": float(ret.sum()) / n,

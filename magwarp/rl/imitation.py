@@ -97,7 +97,8 @@ def rollout(
     """(observations, expert actions, estimator targets, mean reward per step, episodes
     ended) of one round."""
     obs_rows, act_rows, est_rows = [], [], []
-    reward_sum, ended = 0.0, 0
+    reward_sum = torch.zeros((), dtype=torch.float64, device=env.obs.device)  # on the device
+    ended = torch.zeros((), dtype=torch.int64, device=env.obs.device)
     W = env.num_worlds
     with torch.inference_mode():
         for _ in range(steps):
@@ -109,13 +110,13 @@ def rollout(
             actions = torch.where(use_expert, expert_actions, student)
             contact = torch.where(use_expert, target[:, CONTACT_SLICE], contact)
             _, reward, done, _ = env.step(actions, contact_prob=contact)
-            obs_rows.append(obs.cpu())
-            act_rows.append(expert_actions.cpu())
-            est_rows.append(target.cpu())
-            reward_sum += float(reward.mean())
-            ended += int((done != 0).sum())
-    obs_all, act_all, est_all = torch.cat(obs_rows), torch.cat(act_rows), torch.cat(est_rows)
-    return obs_all, act_all, est_all, reward_sum / steps, ended
+            obs_rows.append(obs)
+            act_rows.append(expert_actions)
+            est_rows.append(target)
+            reward_sum = reward_sum + reward.mean()
+            ended = ended + (done != 0).sum()
+    obs_all, act_all, est_all = (torch.cat(rows).cpu() for rows in (obs_rows, act_rows, est_rows))
+    return obs_all, act_all, est_all, float(reward_sum) / steps, int(ended)
 
 
 def _batches(n: int, size: int, generator: torch.Generator):
