@@ -86,9 +86,10 @@ class AdhesionSettings:
     approach_limit: bool = True
     """Cap the pull on sample points above the surface to what closes their gap in one
     physics step (a speculative bound: a discrete step never drives a foot through)."""
-    approach_allowance: float = 0.5e-3
+    approach_allowance: float = 2e-3
     """[m] overshoot the capped pull may cause in one step (larger: more pull on raised
-    points, deeper penetration)."""
+    points, deeper penetration; 0.5 mm before 2026-12-14, which let exploration noise
+    peel stance feet: docs/adhesion.md, "Approach limit")."""
     approach_limit_in_contact: bool = True
     """Keep that cap on a foot that already touches (True), or cap only feet that touch
     nowhere (False): then a tilted stance foot keeps the gap law's pull on its raised

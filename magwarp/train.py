@@ -107,10 +107,16 @@ class PPOSettings:
     magnet_max_std: float | None = None
     """Cap of the magnet commands' std (None: none). Evaluation uses the mean; a wide magnet
     std lets training rely on noise to release a held foot (docs/training.md)."""
+    joint_max_std: float | None = None
+    """Cap of the 12 joint actions' std (None: none). For PPO fine-tuning of a pretrained
+    walk, which wider noise knocks over (docs/results.md, "Expert-guided pretraining")."""
     normalize_observations: bool = True
     normalizer_clip: float = 5.0
     normalizer_update_until: int | None = None
     """Iteration from which the observation statistics freeze (None: never)."""
+    critic_warmup_until: int | None = None
+    """Iteration before which only the critic and the estimator learn, the actor held (None:
+    no warm-up). For PPO from an imitation-pretrained actor, whose critic never saw it."""
 
     def to_ppo_config(self):
         """The learner's ``PPOConfig`` (ConfigError on an invalid value)."""

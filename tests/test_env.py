@@ -182,8 +182,8 @@ def test_adhesion_approach_settings_reach_the_kernel_config():
 
     default = kernel_cfg()
     assert default.approach_limit and default.approach_limit_in_contact
-    assert default.approach_allowance == pytest.approx(0.5e-3)
-    got = kernel_cfg(approach_allowance=2e-3, approach_limit_in_contact=False)
-    assert got.approach_allowance == pytest.approx(2e-3) and not got.approach_limit_in_contact
+    assert default.approach_allowance == pytest.approx(2e-3)
+    got = kernel_cfg(approach_allowance=0.5e-3, approach_limit_in_contact=False)
+    assert got.approach_allowance == pytest.approx(0.5e-3) and not got.approach_limit_in_contact
     with pytest.raises(ConfigError, match="approach_allowance"):
         kernel_cfg(approach_allowance=-1e-3)

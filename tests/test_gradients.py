@@ -380,7 +380,8 @@ def test_adhesion_step_gradients_and_zero_by_design_for_draw_and_thresholds():
 
 def test_approach_cap_gradients_wrt_velocity_and_mass():
     """The speculative cap is linear in the twist and the mass: float32 differences work."""
-    step = StepScene(AdhesionConfig(approach_limit=True))
+    # a small allowance, so that the cap binds for most feet of this scene
+    step = StepScene(AdhesionConfig(approach_limit=True, approach_allowance=0.5e-3))
     sc = step.sc
     cot_n = np.random.default_rng(4).normal(size=(2, 4))
     a, _, _ = step.run(step.x, backward=(0.0 * sc["cot_f"], cot_n))

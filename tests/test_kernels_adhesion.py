@@ -567,8 +567,9 @@ def test_approach_limit_in_contact_off_keeps_the_pull_of_a_tilted_stance_foot():
     """A foot on its rim (tilted 1 deg, touching): the per-point cap takes most of the pull of
     its raised points; with approach_limit_in_contact=False it gets the plain gap law, while
     a hovering foot is capped either way."""
-    capped = AdhesionConfig(approach_limit=True)
-    free = AdhesionConfig(approach_limit=True, approach_limit_in_contact=False)
+    # the allowance of the env before 2026-12-14, with which the cap peeled stance feet
+    capped = AdhesionConfig(approach_limit=True, approach_allowance=0.5e-3)
+    free = dataclasses.replace(capped, approach_limit_in_contact=False)
     plain = AdhesionConfig(approach_limit=False)
 
     def force(cfg, pose):
@@ -586,6 +587,9 @@ def test_approach_limit_in_contact_off_keeps_the_pull_of_a_tilted_stance_foot():
     assert (contact == 1).all()
     np.testing.assert_allclose(f_free, f_plain, rtol=1e-5)
     assert (f_cap < 0.5 * f_plain).all()
+    # today's 2 mm default leaves the tilted foot more of the law's pull
+    f_default, _ = force(AdhesionConfig(approach_limit=True), tilted)
+    assert (f_default > 1.5 * f_cap).all() and (f_default <= f_plain * (1 + 1e-6)).all()
     hover = pose_on_rim(0.0, lift=0.6e-3)  # just beyond the contact tolerance
     h_cap, h_contact = force(capped, hover)
     h_free, _ = force(free, hover)

@@ -99,6 +99,54 @@ def test_runner_stats_and_env_calls():
         assert torch.equal(st.estimator_mask[t], 1.0 - st.dones[t - 1])
 
 
+def test_critic_warmup_holds_the_actor_and_trains_the_critic():
+    env = ToyVecEnv(num_worlds=8, seed=1)
+    cfg = PPOConfig(num_steps_per_env=8, critic_warmup_until=3, **SMALL)
+    runner = OnPolicyRunner(env, cfg, seed=1)
+    ac = runner.policy.actor_critic
+
+    def snapshot(module_params):
+        return [q.detach().clone() for q in module_params]
+
+    actor0, std0 = snapshot(ac.actor.parameters()), ac.log_std.detach().clone()
+    critic0, est0 = snapshot(ac.critic.parameters()), snapshot(runner.policy.estimator.parameters())
+    lr0 = runner.alg.learning_rate
+    runner.learn(0, 3)  # iterations 0, 1, 2: warm-up
+    assert all(torch.equal(a, b) for a, b in zip(actor0, ac.actor.parameters(), strict=True))
+    assert torch.equal(std0, ac.log_std.detach())
+    assert runner.alg.learning_rate == lr0  # the KL is not used to adapt the rate
+    changed = [not torch.equal(a, b) for a, b in zip(critic0, ac.critic.parameters(), strict=True)]
+    assert all(changed)
+    est = runner.policy.estimator.parameters()
+    assert any(not torch.equal(a, b) for a, b in zip(est0, est, strict=True))
+    runner.learn(3, 4)  # from critic_warmup_until on the actor learns again
+    assert any(not torch.equal(a, b) for a, b in zip(actor0, ac.actor.parameters(), strict=True))
+
+
+def test_critic_warmup_value_loss_is_unclipped():
+    env = ToyVecEnv(num_worlds=6, seed=2)
+    env.reset()
+    pol = ConcurrentPolicy(6, 3, env.estimator_offset, normalize=False, **SMALL)
+    alg = PPO(pol, PPOConfig(value_clip=0.01, **SMALL), torch.Generator().manual_seed(0))
+    actor_obs = pol.actor_input(env.obs, pol.estimator(env.obs).detach())
+    privileged = env.privileged.clone()
+    with torch.no_grad():
+        v = pol.actor_critic.value(actor_obs, privileged)
+    B = env.num_worlds
+    # the stored prediction is 1 below the critic's, the return 5 above it
+    mb = MiniBatch(
+        actor_obs, privileged, env.estimator_target.clone(), torch.ones(B),
+        torch.zeros(B, 16), v - 1.0, torch.zeros(B), v + 5.0, torch.zeros(B),
+        torch.zeros(B, 16), torch.ones(B, 16),
+    )  # fmt: skip
+    clipped, _ = alg.ppo_gradients(mb, train_actor=True)
+    warm, _ = alg.ppo_gradients(mb, train_actor=False)
+    assert float(clipped["value"]) == pytest.approx(5.99**2, rel=1e-4)
+    assert float(warm["value"]) == pytest.approx(25.0, rel=1e-4)
+    grads = [q.grad for q in pol.actor_critic.critic.parameters()]
+    assert all(g is not None and bool(g.abs().sum() > 0) for g in grads)
+
+
 def test_callback_stops_learning():
     env = ToyVecEnv(num_worlds=4)
     runner = OnPolicyRunner(env, PPOConfig(num_steps_per_env=4, **SMALL))
@@ -258,6 +306,31 @@ def test_magnet_max_std_caps_only_the_magnet_std():
         PPOConfig(magnet_max_std=0.0)
     runner_policy = ConcurrentPolicy(6, 3, 2, **SMALL, magnet_init_std=0.5, magnet_max_std=0.25)
     assert runner_policy.actor_critic.magnet_max_std == 0.25
+
+
+def test_joint_max_std_caps_only_the_joint_std():
+    ac = ActorCritic(8, 3, actor_hidden=(16,), critic_hidden=(16,), init_std=0.3,
+                     magnet_init_std=0.5, joint_max_std=0.05)  # fmt: skip
+    x = torch.randn(4, 8)
+    _, std = ac.distribution(x)
+    torch.testing.assert_close(std[:, :12], torch.full((4, 12), 0.05))
+    torch.testing.assert_close(std[:, 12:], torch.full((4, 4), 0.5))
+    torch.testing.assert_close(ac.action_std(), std[0])
+    ActorCritic.entropy(std).sum().backward()
+    assert torch.all(ac.log_std.grad[:12] == 0) and torch.all(ac.log_std.grad[12:] > 0)
+    with torch.no_grad():
+        ac.log_std[:12] = math.log(0.02)
+    torch.testing.assert_close(ac.distribution(x)[1][:, :12], torch.full((4, 12), 0.02))
+    both = ActorCritic(8, 3, actor_hidden=(16,), critic_hidden=(16,), init_std=0.3,
+                       magnet_init_std=0.5, joint_max_std=0.1, magnet_max_std=0.2)  # fmt: skip
+    expected = torch.tensor([0.1] * 12 + [0.2] * 4)
+    torch.testing.assert_close(both.action_std(), expected)
+    with pytest.raises(ValueError, match="joint_max_std"):
+        PPOConfig(joint_max_std=-0.1)
+    with pytest.raises(ValueError, match="joint_max_std"):
+        ActorCritic(8, 3, joint_max_std=0.0)
+    runner_policy = ConcurrentPolicy(6, 3, 2, **SMALL, joint_max_std=0.04)
+    assert runner_policy.actor_critic.joint_max_std == 0.04
 
 
 def test_actor_input_matches_observation_layout():

@@ -280,6 +280,10 @@ def test_options_and_set_overrides():
     _, cfg = resolve_config(TrainOptions(preset="smoke", overrides=(
         "ppo.magnet_max_std=0.2", "env.reward.magnet_target=contact")))  # fmt: skip
     assert cfg.ppo.to_ppo_config().magnet_max_std == 0.2
+    _, capped = resolve_config(TrainOptions(preset="smoke", overrides=("ppo.joint_max_std=0.04",)))
+    assert capped.ppo.to_ppo_config().joint_max_std == 0.04
+    with pytest.raises(ConfigError, match="joint_max_std"):
+        resolve_config(TrainOptions(preset="smoke", overrides=("ppo.joint_max_std=0",)))
     assert cfg.env.reward.magnet_target == "contact"
     assert resolve_config(TrainOptions(preset="smoke"))[1].ppo.magnet_max_std is None
     assert resolve_config(TrainOptions(preset="gpu", overrides=(

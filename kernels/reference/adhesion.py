@@ -128,7 +128,7 @@ class AdhesionConfig:
     activation_threshold: float = 0.5  # a_magnet >= this: magnet requested
     recognition_threshold: float = 0.5  # c~ >= this: contact recognised
     approach_limit: bool = False  # cap the pull on points not yet touching (docs/adhesion.md)
-    approach_allowance: float = 0.5e-3  # [m] penetration the capped pull may cause
+    approach_allowance: float = 2e-3  # [m] penetration the capped pull may cause
     # False: the cap applies only while no point of the foot touches (an approaching foot);
     # a foot in contact then gets the full law on its raised points (docs/adhesion.md)
     approach_limit_in_contact: bool = True

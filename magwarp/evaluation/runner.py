@@ -262,7 +262,7 @@ class PolicyController:
             int(dims["obs"]), int(dims["privileged"]), int(dims["estimator_offset"]),
             int(dims["actions"]), c.actor_hidden, c.critic_hidden, c.estimator_hidden,
             normalize=c.normalize_observations, normalizer_clip=c.normalizer_clip,
-            magnet_max_std=c.magnet_max_std,
+            magnet_max_std=c.magnet_max_std, joint_max_std=c.joint_max_std,
         )  # fmt: skip
         try:
             pol.actor_critic.load_state_dict(self.ckpt["actor_critic"])

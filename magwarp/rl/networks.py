@@ -19,6 +19,8 @@ policy's log-probability and entropy cover all 16 dimensions (a continuous relax
 the on/off choice). The magnet means start at 0.5 (an undecided magnet) and their std at
 ``magnet_init_std``; ``magnet_max_std`` (optional) caps that std, so that the deterministic
 action (the mean, used in evaluation) and the sampled one decide alike (docs/training.md).
+``joint_max_std`` (optional) caps the joint actions' std the same way, for PPO fine-tuning of
+a pretrained actor whose walk wider exploration noise would knock over (docs/results.md).
 """
 
 from __future__ import annotations
@@ -71,6 +73,8 @@ class ActorCritic(nn.Module):
         magnet_mean_init: initial mean (output-layer bias) of the magnet commands.
         magnet_max_std: upper bound of the magnet commands' std (None: unbounded). The
             parameter is left as it is; the distribution clamps it (zero gradient above).
+        joint_max_std: upper bound of the joint actions' std (None: unbounded), clamped
+            the same way.
     """
 
     def __init__(
@@ -85,13 +89,16 @@ class ActorCritic(nn.Module):
         magnet_init_std: float = 1.0,
         magnet_mean_init: float = MAGNET_THRESHOLD,
         magnet_max_std: float | None = None,
+        joint_max_std: float | None = None,
     ):
         super().__init__()
-        if magnet_max_std is not None and not magnet_max_std > 0.0:
-            raise ValueError(f"magnet_max_std must be > 0, got {magnet_max_std}")
+        for name, cap in (("magnet_max_std", magnet_max_std), ("joint_max_std", joint_max_std)):
+            if cap is not None and not cap > 0.0:
+                raise ValueError(f"{name} must be > 0, got {cap}")
         self.num_actions = int(num_actions)
         self.num_magnets = int(num_magnets)
         self.magnet_max_std = None if magnet_max_std is None else float(magnet_max_std)
+        self.joint_max_std = None if joint_max_std is None else float(joint_max_std)
         self.actor = mlp(actor_obs_dim, actor_hidden, num_actions, out_gain=0.01)
         self.critic = mlp(actor_obs_dim + privileged_dim, critic_hidden, 1, out_gain=1.0)
         log_std = torch.full((num_actions,), math.log(init_std))
@@ -101,14 +108,21 @@ class ActorCritic(nn.Module):
                 self.actor[-1].bias[-num_magnets:] = magnet_mean_init
         self.log_std = nn.Parameter(log_std)
 
+    def action_std(self) -> torch.Tensor:
+        """(num_actions,) the std the distribution uses: exp(log_std) under the caps."""
+        std = torch.exp(self.log_std)
+        j = self.num_actions - self.num_magnets
+        joints, magnets = std[:j], std[j:]
+        if self.joint_max_std is not None:
+            joints = joints.clamp(max=self.joint_max_std)
+        if self.magnet_max_std is not None:
+            magnets = magnets.clamp(max=self.magnet_max_std)
+        return torch.cat([joints, magnets])
+
     def distribution(self, actor_obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """(mean, std), each (N, num_actions)."""
         mean = self.actor(actor_obs)
-        std = torch.exp(self.log_std)
-        m = self.num_magnets
-        if self.magnet_max_std is not None and m:
-            std = torch.cat([std[:-m], std[-m:].clamp(max=self.magnet_max_std)])
-        return mean, std.expand_as(mean)
+        return mean, self.action_std().expand_as(mean)
 
     def value(self, actor_obs: torch.Tensor, privileged_n: torch.Tensor) -> torch.Tensor:
         """(N,) state value from the actor input and the normalized privileged state."""
@@ -184,6 +198,7 @@ class ConcurrentPolicy(nn.Module):
         normalize: bool = True,
         normalizer_clip: float = 5.0,
         magnet_max_std: float | None = None,
+        joint_max_std: float | None = None,
     ):
         super().__init__()
         if not 0 <= estimator_offset <= obs_dim:
@@ -201,6 +216,7 @@ class ConcurrentPolicy(nn.Module):
         self.actor_critic = ActorCritic(
             self.actor_obs_dim, privileged_dim, num_actions, actor_hidden, critic_hidden,
             init_std, num_magnets, magnet_init_std, magnet_mean_init, magnet_max_std,
+            joint_max_std,
         )  # fmt: skip
 
     def actor_input(self, obs_n: torch.Tensor, estimate: torch.Tensor) -> torch.Tensor:

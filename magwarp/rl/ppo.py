@@ -60,10 +60,13 @@ class PPOConfig:
     magnet_init_std: float = 0.5
     magnet_mean_init: float = 0.5
     magnet_max_std: float | None = None  # cap of the magnet commands' std (None: none)
+    joint_max_std: float | None = None  # cap of the joint actions' std (None: none)
     # observation normalization
     normalize_observations: bool = True
     normalizer_clip: float = 5.0
     normalizer_update_until: int | None = None  # iteration from which statistics freeze
+    # iteration before which only the critic and the estimator learn (a pretrained actor)
+    critic_warmup_until: int | None = None
 
     def __post_init__(self) -> None:
         for name in ("actor_hidden", "critic_hidden", "estimator_hidden"):
@@ -75,8 +78,10 @@ class PPOConfig:
                 "advantage_normalization must be 'rollout', 'minibatch' or 'none', "
                 f"got {self.advantage_normalization!r}"
             )
-        if self.magnet_max_std is not None and not self.magnet_max_std > 0.0:
-            raise ValueError(f"magnet_max_std must be > 0, got {self.magnet_max_std}")
+        for name in ("magnet_max_std", "joint_max_std"):
+            cap = getattr(self, name)
+            if cap is not None and not cap > 0.0:
+                raise ValueError(f"{name} must be > 0, got {cap}")
         if self.num_steps_per_env < 1 or self.num_learning_epochs < 1:
             raise ValueError("num_steps_per_env and num_learning_epochs must be >= 1")
 
@@ -199,12 +204,18 @@ class PPO:
             moments = mean_std_from_sums(buf[2], buf[3], buf[4], mb.advantages.dtype)
         return kl_all, est_div, moments
 
-    def ppo_gradients(self, mb: MiniBatch) -> tuple[dict[str, torch.Tensor], torch.Tensor | None]:
+    def ppo_gradients(
+        self, mb: MiniBatch, train_actor: bool = True
+    ) -> tuple[dict[str, torch.Tensor], torch.Tensor | None]:
         """PPO losses of one mini-batch; the gradient in the actor-critic's ``.grad``.
 
         Adapts the learning rate (adaptive schedule) from the mini-batch KL. With
         ``comm`` the gradient is the ranks' average and the second value is the agreed
         estimator divisor for :meth:`estimator_gradients` (None in one process).
+        ``train_actor`` False: the loss is the value loss alone and unclipped (the clip
+        bounds each step from the stale predictions the warm-up is there to correct), the
+        actor's mean and log-std get no gradient (``None``, so Adam leaves them and their
+        moments as they are) and the learning rate is not adapted.
         """
         c, ac = self.cfg, self.policy.actor_critic
         mean, std = ac.distribution(mb.actor_obs)
@@ -219,7 +230,7 @@ class PPO:
                 adv = normalize(adv, *moments)
         elif norm_mb:
             adv = normalize(adv, adv.mean(), adv.std())
-        if c.schedule == "adaptive":
+        if c.schedule == "adaptive" and train_actor:
             # One host read per mini-batch (not in the env step loop).
             self._adapt_learning_rate(float(kl))
         log_prob = ac.log_prob(mb.actions, mean, std)
@@ -229,18 +240,23 @@ class PPO:
             ratio * adv, torch.clamp(ratio, 1.0 - c.clip_param, 1.0 + c.clip_param) * adv
         ).mean()
         value = ac.value(mb.actor_obs, mb.privileged)
-        if c.value_clip > 0:
+        if c.value_clip > 0 and train_actor:
             v_clipped = mb.values + (value - mb.values).clamp(-c.value_clip, c.value_clip)
             value_loss = torch.max(
                 (value - mb.returns).square(), (v_clipped - mb.returns).square()
             ).mean()
         else:
             value_loss = (value - mb.returns).square().mean()
-        loss = surr + c.value_loss_coef * value_loss - c.entropy_coef * entropy
+        loss = c.value_loss_coef * value_loss
+        if train_actor:
+            loss = loss + surr - c.entropy_coef * entropy
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.comm is not None:
             self.comm.average_gradients(ac.parameters())
+        if not train_actor:
+            for p in (*ac.actor.parameters(), ac.log_std):
+                p.grad = None
         clip_frac = ((ratio - 1.0).abs() > c.clip_param).float().mean()
         return {
             "surrogate": surr.detach(), "value": value_loss.detach(),
@@ -271,8 +287,10 @@ class PPO:
             "estimator_height": h.detach(), "estimator_contact": b.detach(),
         }  # fmt: skip
 
-    def _ppo_step(self, mb: MiniBatch) -> tuple[dict[str, torch.Tensor], torch.Tensor | None]:
-        parts = self.ppo_gradients(mb)
+    def _ppo_step(
+        self, mb: MiniBatch, train_actor: bool = True
+    ) -> tuple[dict[str, torch.Tensor], torch.Tensor | None]:
+        parts = self.ppo_gradients(mb, train_actor)
         torch.nn.utils.clip_grad_norm_(
             self.policy.actor_critic.parameters(), self.cfg.max_grad_norm
         )
@@ -289,8 +307,10 @@ class PPO:
         self.estimator_optimizer.step()
         return parts
 
-    def update(self, storage: RolloutStorage) -> dict[str, float]:
+    def update(self, storage: RolloutStorage, train_actor: bool = True) -> dict[str, float]:
         """Run the PPO epochs on a filled storage (returns computed); mean losses.
+
+        ``train_actor`` False: a critic warm-up update (see :meth:`ppo_gradients`).
 
         Keys: surrogate, value, entropy, kl, clip_fraction, lr (after the update),
         action_std, estimator (weighted total), estimator_lin_vel (MSE, (m/s)^2),
@@ -302,7 +322,7 @@ class PPO:
         n = 0
         batches = storage.mini_batches(c.num_mini_batches, c.num_learning_epochs, self.generator)
         for mb in batches:
-            parts, est_div = self._ppo_step(mb)
+            parts, est_div = self._ppo_step(mb, train_actor)
             parts.update(self._estimator_step(mb, est_div))
             for k, v in parts.items():
                 sums[k] = sums[k] + v if k in sums else v.clone()
@@ -314,7 +334,7 @@ class PPO:
             total = self.comm.all_reduce_sum_(total) / self.comm.world_size
         out = dict(zip(keys, (v / n for v in total.tolist()), strict=True))
         out["lr"] = self.learning_rate
-        out["action_std"] = float(torch.exp(self.policy.actor_critic.log_std.detach()).mean())
+        out["action_std"] = float(self.policy.actor_critic.action_std().detach().mean())
         for k, v in out.items():
             if not math.isfinite(v):
                 raise FloatingPointError(f"PPO update produced a non-finite {k}: {v}")

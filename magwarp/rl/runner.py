@@ -81,7 +81,7 @@ class OnPolicyRunner:
                 obs_dim, priv_dim, int(env.estimator_offset), self.num_actions,
                 cfg.actor_hidden, cfg.critic_hidden, cfg.estimator_hidden, cfg.init_std,
                 cfg.magnet_init_std, cfg.magnet_mean_init, cfg.normalize_observations,
-                cfg.normalizer_clip, cfg.magnet_max_std,
+                cfg.normalizer_clip, cfg.magnet_max_std, cfg.joint_max_std,
             ).to(self.device)  # fmt: skip
         self.action_generator = torch.Generator(device=self.device)
         self.action_generator.manual_seed(self.seed)
@@ -253,7 +253,8 @@ class OnPolicyRunner:
                 self._collect()
             self._sync()
             t1 = time.perf_counter()
-            losses = self.alg.update(self.storage)
+            warmup = self.cfg.critic_warmup_until
+            losses = self.alg.update(self.storage, train_actor=warmup is None or it >= warmup)
             self._sync()
             t2 = time.perf_counter()
             steps = self.cfg.num_steps_per_env * self.num_worlds * self.world_size
