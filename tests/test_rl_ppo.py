@@ -286,51 +286,40 @@ def test_policy_wiring():
     torch.testing.assert_close(out.estimate[:, 7:], out.contact_prob)
 
 
-def test_magnet_max_std_caps_only_the_magnet_std():
+@pytest.mark.parametrize("group", ["magnet", "joint"])
+def test_std_cap_clamps_only_its_group(group):
+    cap, init = {"magnet": (0.2, 0.5), "joint": (0.05, 0.3)}[group]
+    joints, magnets = slice(0, 12), slice(12, 16)
+    capped, other = (magnets, joints) if group == "magnet" else (joints, magnets)
     ac = ActorCritic(8, 3, actor_hidden=(16,), critic_hidden=(16,), init_std=0.3,
-                     magnet_init_std=0.5, magnet_max_std=0.2)  # fmt: skip
+                     magnet_init_std=0.5, **{f"{group}_max_std": cap})  # fmt: skip
     x = torch.randn(4, 8)
     _, std = ac.distribution(x)
-    torch.testing.assert_close(std[:, :12], torch.full((4, 12), 0.3))
-    torch.testing.assert_close(std[:, 12:], torch.full((4, 4), 0.2))
-    # above the cap the magnet std has no gradient (entropy cannot push it up); joints do
+    assert torch.allclose(std[:, capped], torch.tensor(cap))
+    assert torch.allclose(std[:, other], torch.tensor(0.5 if group == "joint" else 0.3))
+    torch.testing.assert_close(ac.action_std(), std[0])
+    # above the cap the std has no gradient (entropy cannot push it up); the other group does
     ActorCritic.entropy(std).sum().backward()
-    assert torch.all(ac.log_std.grad[12:] == 0) and torch.all(ac.log_std.grad[:12] > 0)
+    assert torch.all(ac.log_std.grad[capped] == 0) and torch.all(ac.log_std.grad[other] > 0)
     # below the cap the parameter acts as usual
     with torch.no_grad():
-        ac.log_std[12:] = math.log(0.1)
-    torch.testing.assert_close(ac.distribution(x)[1][:, 12:], torch.full((4, 4), 0.1))
-    uncapped = ActorCritic(8, 3, actor_hidden=(16,), critic_hidden=(16,), magnet_init_std=0.5)
-    torch.testing.assert_close(uncapped.distribution(x)[1][:, 12:], torch.full((4, 4), 0.5))
-    with pytest.raises(ValueError, match="magnet_max_std"):
-        PPOConfig(magnet_max_std=0.0)
-    runner_policy = ConcurrentPolicy(6, 3, 2, **SMALL, magnet_init_std=0.5, magnet_max_std=0.25)
-    assert runner_policy.actor_critic.magnet_max_std == 0.25
+        ac.log_std[capped] = math.log(0.5 * cap)
+    assert torch.allclose(ac.distribution(x)[1][:, capped], torch.tensor(0.5 * cap))
+    uncapped = ActorCritic(8, 3, actor_hidden=(16,), critic_hidden=(16,), init_std=0.3,
+                           magnet_init_std=0.5)  # fmt: skip
+    assert torch.allclose(uncapped.distribution(x)[1][:, capped], torch.tensor(init))
+    with pytest.raises(ValueError, match=f"{group}_max_std"):
+        PPOConfig(**{f"{group}_max_std": 0.0})
+    with pytest.raises(ValueError, match=f"{group}_max_std"):
+        ActorCritic(8, 3, **{f"{group}_max_std": -1.0})
+    runner_policy = ConcurrentPolicy(6, 3, 2, **SMALL, **{f"{group}_max_std": 0.25})
+    assert getattr(runner_policy.actor_critic, f"{group}_max_std") == 0.25
 
 
-def test_joint_max_std_caps_only_the_joint_std():
+def test_both_std_caps_together():
     ac = ActorCritic(8, 3, actor_hidden=(16,), critic_hidden=(16,), init_std=0.3,
-                     magnet_init_std=0.5, joint_max_std=0.05)  # fmt: skip
-    x = torch.randn(4, 8)
-    _, std = ac.distribution(x)
-    torch.testing.assert_close(std[:, :12], torch.full((4, 12), 0.05))
-    torch.testing.assert_close(std[:, 12:], torch.full((4, 4), 0.5))
-    torch.testing.assert_close(ac.action_std(), std[0])
-    ActorCritic.entropy(std).sum().backward()
-    assert torch.all(ac.log_std.grad[:12] == 0) and torch.all(ac.log_std.grad[12:] > 0)
-    with torch.no_grad():
-        ac.log_std[:12] = math.log(0.02)
-    torch.testing.assert_close(ac.distribution(x)[1][:, :12], torch.full((4, 12), 0.02))
-    both = ActorCritic(8, 3, actor_hidden=(16,), critic_hidden=(16,), init_std=0.3,
-                       magnet_init_std=0.5, joint_max_std=0.1, magnet_max_std=0.2)  # fmt: skip
-    expected = torch.tensor([0.1] * 12 + [0.2] * 4)
-    torch.testing.assert_close(both.action_std(), expected)
-    with pytest.raises(ValueError, match="joint_max_std"):
-        PPOConfig(joint_max_std=-0.1)
-    with pytest.raises(ValueError, match="joint_max_std"):
-        ActorCritic(8, 3, joint_max_std=0.0)
-    runner_policy = ConcurrentPolicy(6, 3, 2, **SMALL, joint_max_std=0.04)
-    assert runner_policy.actor_critic.joint_max_std == 0.04
+                     magnet_init_std=0.5, joint_max_std=0.1, magnet_max_std=0.2)  # fmt: skip
+    torch.testing.assert_close(ac.action_std(), torch.tensor([0.1] * 12 + [0.2] * 4))
 
 
 def test_actor_input_matches_observation_layout():
