@@ -43,6 +43,9 @@ def _register() -> None:
         commands_train,
     )
 
+    # rebuilt each time, in this order: a command registered earlier on its own (a test,
+    # a plugin) neither reorders the CLI nor appears twice
+    app.registered_commands.clear()
     commands_sim.register(app)
     commands_train.register(app)
     commands_eval.register(app)

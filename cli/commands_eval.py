@@ -95,6 +95,15 @@ def evaluate(
             "each leg's swing window of the gait clock, ON otherwise; a diagnostic).",
         ),
     ] = "controller",
+    actions: Annotated[
+        str,
+        typer.Option(
+            metavar="MODE",
+            help="A policy's actions: mean (the evaluation), sampled (drawn from its "
+            "training distribution, seeded by --seed) or sampled-magnets (only the magnet "
+            "commands drawn); the last two are diagnostics.",
+        ),
+    ] = "mean",
 ) -> None:
     """Evaluate a controller: velocity RMSE, early termination, walking time, retention and
     recovery rate (dT = 1.2, 2.4, 3.6 s) over N episodes, with the realistic adhesion model.
@@ -112,6 +121,7 @@ def evaluate(
         overrides=tuple(set_ or ()), label=label, controller=controller, policy=policy,
         trace=None if trace is None else str(trace),
         record=None if record is None else str(record), magnets=magnets,
+        actions=actions,
     )  # fmt: skip
     err = Console(stderr=True, highlight=False)
     doc = evaluate(opts, note=lambda msg: err.print(f"magwarp: {msg}", soft_wrap=True))

@@ -4,9 +4,11 @@
 #     [KEEP="iter_000450.pt ..."] [EVAL_EPISODES=100] [EVAL_EXTRA="--set ..."] \
 #     bash scripts/gpu_train.sh
 # Resumes from $CACHE/run_$NAME.tgz when it is carried (the run folder of the previous
-# call), else starts fresh. Writes $OUT/run_$NAME.tgz (config, metrics.csv, events,
-# checkpoints/last.pt and the numbered checkpoints named in KEEP), $OUT/train_$NAME.log and
-# $OUT/warpcache.tgz. EVAL_EPISODES=N then evaluates last.pt on the GPU (magwarp eval, N
+# call), else starts fresh. Writes $OUT/run_$NAME.tgz (config, metrics.csv,
+# checkpoints/last.pt and the numbered checkpoints named in KEEP: what the next call
+# carries, so it stays small next to a wheel chunk and the kernel cache under the 64 MiB a
+# call may carry), $OUT/events_$NAME.tgz (this call's TensorBoard events, not carried),
+# $OUT/train_$NAME.log and $OUT/warpcache.tgz. EVAL_EPISODES=N then evaluates last.pt on the GPU (magwarp eval, N
 # episodes at p_attach 1.0 and 0.85, at most EVAL_TIMEOUT s) into $OUT/eval_$NAME.json;
 # EVAL_EXTRA goes to that eval (e.g. an env override the run trained with, without env.).
 set -uo pipefail
@@ -29,10 +31,12 @@ fi
 timeout -s INT -k 40 "${TRAIN_TIMEOUT:-420}" python -m magwarp.cli train "${args[@]}" ${EXTRA:-} 2>&1 \
   | grep -v "$NOISE" | tail -60 > "$OUT/train_$NAME.log"
 tail -5 "$OUT/train_$NAME.log"
-files=$(cd /tmp && find "run_$NAME" -type f ! -name 'iter_*.pt')
+files=$(cd /tmp && find "run_$NAME" -type f ! -name 'iter_*.pt' ! -name 'events.out.*')
 for k in ${KEEP:-}; do [ -f "$RUN/checkpoints/$k" ] && files="$files run_$NAME/checkpoints/$k"; done
 # shellcheck disable=SC2086
 (cd /tmp && tar czf "$OUT/run_$NAME.tgz" $files)
+(cd /tmp && find "run_$NAME" -name 'events.out.*' -newer "$OUT/gpu.txt" -print0 \
+  | tar czf "$OUT/events_$NAME.tgz" --null -T -)
 tar czf "$OUT/warpcache.tgz" -C "$WARP_CACHE_PATH" . 2>/dev/null
 # shellcheck disable=SC2086
 if [ "${EVAL_EPISODES:-0}" -gt 0 ] && [ -f "$RUN/checkpoints/last.pt" ]; then

@@ -109,6 +109,8 @@ def test_markdown_output(hold_run):
         (["--controller", "hold", "--horizon", "1.013"], "control steps"),
         (["--controller", "hold", "--device", "tpu"], "unknown device"),
         (["--controller", "hold", "--magnets", "sky"], "--magnets"),
+        (["--controller", "hold", "--actions", "noisy"], "--actions"),
+        (["--controller", "hold", "--actions", "sampled"], "needs a --policy"),
     ],
 )
 def test_bad_input_is_one_line_with_exit_2(args, needle, capsys):
@@ -220,3 +222,66 @@ def test_policy_with_clock_magnets_end_to_end(tmp_path):
     doc = _strict_loads(out.read_text())
     check_schema(doc)
     assert doc["label"] == "full + clock magnets" and doc["config"]["magnets"] == "clock"
+
+
+def _sampling_pair(mode: str, seed: int):
+    import torch
+
+    from magwarp.evaluation.runner import PolicyController, SampledActions
+    from magwarp.rl.networks import ActorCritic
+
+    class Inner(PolicyController):
+        def __init__(self):  # no checkpoint: a fixed mean and a real capped distribution
+            self.name, self.standing, self.default_label = "policy", False, "full"
+            self.policy = torch.nn.Module()
+            self.policy.actor_critic = ActorCritic(
+                8, 8, 16, (8,), (8,), init_std=0.3, magnet_init_std=0.5, magnet_max_std=0.1
+            )
+
+        def bind(self, env):
+            pass
+
+        def describe(self):
+            return {"policy": "x.pt"}
+
+        def act(self, env):
+            return torch.full((4000, 16), 0.7), torch.full((4000, 4), 0.9)
+
+    c = SampledActions(Inner(), mode, seed)
+    c.bind(None)
+    return c, c.inner.policy.actor_critic.action_std().detach()
+
+
+@pytest.mark.parametrize("mode", ["sampled", "sampled-magnets"])
+def test_sampled_actions_draw_from_the_capped_training_distribution(mode):
+    import torch
+
+    c, std = _sampling_pair(mode, seed=5)
+    actions, prob = c.act(None)
+    noise = actions - 0.7
+    torch.testing.assert_close(prob, torch.full((4000, 4), 0.9))
+    torch.testing.assert_close(noise.std(dim=0)[12:], std[12:], rtol=0.06, atol=0.0)
+    assert float(std[12]) == pytest.approx(0.1)  # the magnet cap is the std in use
+    if mode == "sampled":
+        torch.testing.assert_close(noise.std(dim=0)[:12], std[:12], rtol=0.06, atol=0.0)
+    else:
+        assert torch.equal(actions[:, :12], torch.full((4000, 12), 0.7))
+    assert c.describe() == {"policy": "x.pt", "actions": mode}
+    assert c.default_label == f"full + {mode} actions"
+    again, _ = _sampling_pair(mode, seed=5)
+    other, _ = _sampling_pair(mode, seed=6)
+    assert torch.equal(again.act(None)[0], actions)
+    assert not torch.equal(other.act(None)[0], actions)
+
+
+def test_policy_with_sampled_magnets_end_to_end(tmp_path):
+    ckpt = _toy_checkpoint(tmp_path / "toy.pt")
+    out = tmp_path / "sampled.json"
+    _main([
+        "eval", "--policy", str(ckpt), "--episodes", "2", "--horizon", "0.2",
+        "--p-attach", "1.0", "--actions", "sampled-magnets", "--json", str(out),
+    ])  # fmt: skip
+    doc = _strict_loads(out.read_text())
+    check_schema(doc)
+    assert doc["label"] == "full + sampled-magnets actions"
+    assert doc["config"]["actions"] == "sampled-magnets"

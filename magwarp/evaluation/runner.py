@@ -66,6 +66,9 @@ class NotAvailableError(MagwarpError):
 
 MAGNET_SOURCES = ("controller", "clock")
 """Values of ``--magnets``: the controller's own magnet commands or the gait clock's."""
+ACTION_MODES = ("mean", "sampled", "sampled-magnets")
+"""Values of ``--actions``: a policy's mean actions (the evaluation), or samples of its
+training distribution, for all 16 actions or for the 4 magnet commands only (diagnostics)."""
 
 
 @dataclass(frozen=True)
@@ -92,6 +95,11 @@ class EvalOptions:
     """Who commands the magnets: ``controller`` (its own outputs) or ``clock`` (ON outside
     each leg's swing window of the gait clock, OFF in it: a diagnostic that separates the
     controller's legs from its magnet timing)."""
+    actions: str = "mean"
+    """A policy's actions: ``mean`` (deterministic, the evaluation of DESIGN.md), ``sampled``
+    (drawn from the training distribution, mean + std * N(0, 1), seeded by ``seed``) or
+    ``sampled-magnets`` (only the 4 magnet commands drawn): diagnostics of what the
+    exploration noise does that the mean does not."""
 
     @property
     def num_worlds(self) -> int:
@@ -159,6 +167,12 @@ def validate(opts: EvalOptions) -> None:
         raise ConfigError(
             f"--magnets must be one of {', '.join(MAGNET_SOURCES)}, got {opts.magnets!r}"
         )
+    if opts.actions not in ACTION_MODES:
+        raise ConfigError(
+            f"--actions must be one of {', '.join(ACTION_MODES)}, got {opts.actions!r}"
+        )
+    if opts.actions != "mean" and (opts.policy is None or opts.policy.endswith(".onnx")):
+        raise ConfigError("--actions sampled* needs a --policy checkpoint (.pt or pretrained)")
     if opts.record is not None:
         from magwarp.usd.scene import check_usd_path, require_pxr
 
@@ -318,6 +332,49 @@ class ClockMagnets:
         actions = actions.clone()
         actions[:, -4:] = (self._swing == 0).to(actions.dtype)
         return (actions, *rest)
+
+
+class SampledActions:
+    """Wraps a :class:`PolicyController`: actions drawn from the policy's training
+    distribution (mean + std * N(0, 1), the std under its caps) instead of its mean, for
+    all actions or only the magnet commands. The draws come from a generator of their own,
+    seeded by ``seed``, so a run is reproducible and the env's random streams are untouched.
+    """
+
+    def __init__(self, inner: PolicyController, mode: str, seed: int):
+        self.inner = inner
+        self.mode = mode
+        self.seed = int(seed)
+        self.name = inner.name
+        self.standing = inner.standing
+        self.default_label = f"{inner.default_label} + {mode} actions"
+        self._gen = None
+
+    def base_env_config(self) -> EnvConfig:
+        return self.inner.base_env_config()
+
+    def bind(self, env) -> None:
+        import torch
+
+        self.inner.bind(env)
+        dev = next(self.inner.policy.parameters()).device
+        self._gen = torch.Generator(device=dev)
+        self._gen.manual_seed(self.seed)
+
+    def describe(self) -> dict[str, Any]:
+        return {**self.inner.describe(), "actions": self.mode}
+
+    def act(self, env):
+        import torch
+
+        mean, prob = self.inner.act(env)
+        with torch.no_grad():
+            std = self.inner.policy.actor_critic.action_std().to(mean.dtype)
+            noise = torch.randn(mean.shape, generator=self._gen, device=mean.device,
+                                dtype=mean.dtype) * std  # fmt: skip
+        if self.mode == "sampled-magnets":
+            noise[:, : mean.shape[1] - 4] = 0.0
+        return mean + noise, prob
 
 
 def make_controller(controller: str | None, policy: str | None) -> Controller:
@@ -520,6 +577,8 @@ def evaluate(opts: EvalOptions, note: Callable[[str], None] | None = None) -> di
     validate(opts)
     opts = dataclasses.replace(opts, patches=check_patches(opts.patches))
     controller = make_controller(opts.controller, opts.policy)
+    if opts.actions != "mean":
+        controller = SampledActions(controller, opts.actions, opts.seed)
     if opts.magnets == "clock":
         controller = ClockMagnets(controller)
     conditions = [(th, p) for th in opts.theta_deg for p in opts.p_attach]
@@ -576,6 +635,7 @@ def evaluate(opts: EvalOptions, note: Callable[[str], None] | None = None) -> di
         "set": list(opts.overrides),
         "standing_command": controller.standing,
         "magnets": opts.magnets,
+        "actions": opts.actions,
         "control_dt": env.control_dt,
         **controller.describe(),
         "magwarp_version": __version__,
@@ -598,6 +658,7 @@ __all__ = [
     "HoldController",
     "NotAvailableError",
     "PolicyController",
+    "SampledActions",
     "check_patches",
     "eval_env_config",
     "evaluate",
