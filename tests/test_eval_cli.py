@@ -212,16 +212,21 @@ def test_clock_magnets_replace_only_the_magnet_commands():
     assert c.describe() == {"policy": "x.pt", "magnets": "clock"}
 
 
-def test_policy_with_clock_magnets_end_to_end(tmp_path):
+@pytest.mark.parametrize(
+    ("option", "value", "label"),
+    [("magnets", "clock", "full + clock magnets"),
+     ("actions", "sampled-magnets", "full + sampled-magnets actions")],
+)  # fmt: skip
+def test_policy_diagnostic_options_end_to_end(tmp_path, option, value, label):
     ckpt = _toy_checkpoint(tmp_path / "toy.pt")
-    out = tmp_path / "clock.json"
+    out = tmp_path / "diag.json"
     _main([
         "eval", "--policy", str(ckpt), "--episodes", "2", "--horizon", "0.2",
-        "--p-attach", "1.0", "--magnets", "clock", "--json", str(out),
+        "--p-attach", "1.0", f"--{option}", value, "--json", str(out),
     ])  # fmt: skip
     doc = _strict_loads(out.read_text())
     check_schema(doc)
-    assert doc["label"] == "full + clock magnets" and doc["config"]["magnets"] == "clock"
+    assert doc["label"] == label and doc["config"][option] == value
 
 
 def _sampling_pair(mode: str, seed: int):
@@ -273,15 +278,3 @@ def test_sampled_actions_draw_from_the_capped_training_distribution(mode):
     assert torch.equal(again.act(None)[0], actions)
     assert not torch.equal(other.act(None)[0], actions)
 
-
-def test_policy_with_sampled_magnets_end_to_end(tmp_path):
-    ckpt = _toy_checkpoint(tmp_path / "toy.pt")
-    out = tmp_path / "sampled.json"
-    _main([
-        "eval", "--policy", str(ckpt), "--episodes", "2", "--horizon", "0.2",
-        "--p-attach", "1.0", "--actions", "sampled-magnets", "--json", str(out),
-    ])  # fmt: skip
-    doc = _strict_loads(out.read_text())
-    check_schema(doc)
-    assert doc["label"] == "full + sampled-magnets actions"
-    assert doc["config"]["actions"] == "sampled-magnets"
