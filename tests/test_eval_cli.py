@@ -277,4 +277,3 @@ def test_sampled_actions_draw_from_the_capped_training_distribution(mode):
     other, _ = _sampling_pair(mode, seed=6)
     assert torch.equal(again.act(None)[0], actions)
     assert not torch.equal(other.act(None)[0], actions)
-
