@@ -300,7 +300,28 @@ class PolicyController:
         return self.policy.act_inference(env.obs)
 
 
-class ClockMagnets:
+class _Diagnostic:
+    """A controller wrapped by a diagnostic option: the inner controller's env, name and
+    command kind; its label and description extended by ``suffix`` and ``{key: value}``."""
+
+    def __init__(self, inner: Controller, suffix: str, key: str, value: str):
+        self.inner = inner
+        self.name = inner.name
+        self.standing = inner.standing
+        self.default_label = f"{inner.default_label} + {suffix}"
+        self._described = {key: value}
+
+    def base_env_config(self) -> EnvConfig:
+        return self.inner.base_env_config()
+
+    def bind(self, env) -> None:
+        self.inner.bind(env)
+
+    def describe(self) -> dict[str, Any]:
+        return {**self.inner.describe(), **self._described}
+
+
+class ClockMagnets(_Diagnostic):
     """Wraps a controller: its joint actions, magnet commands from the gait clock.
 
     The magnet command of leg i is 0 while the env's clock has the leg in its swing window
@@ -309,23 +330,14 @@ class ClockMagnets:
     """
 
     def __init__(self, inner: Controller):
-        self.inner = inner
-        self.name = inner.name
-        self.standing = inner.standing
-        self.default_label = f"{inner.default_label} + clock magnets"
+        super().__init__(inner, "clock magnets", "magnets", "clock")
         self._swing = None
-
-    def base_env_config(self) -> EnvConfig:
-        return self.inner.base_env_config()
 
     def bind(self, env) -> None:
         import warp as wp
 
-        self.inner.bind(env)
+        super().bind(env)
         self._swing = wp.to_torch(env.buf.swing)
-
-    def describe(self) -> dict[str, Any]:
-        return {**self.inner.describe(), "magnets": "clock"}
 
     def act(self, env):
         actions, *rest = self.inner.act(env)
@@ -334,7 +346,7 @@ class ClockMagnets:
         return (actions, *rest)
 
 
-class SampledActions:
+class SampledActions(_Diagnostic):
     """Wraps a :class:`PolicyController`: actions drawn from the policy's training
     distribution (mean + std * N(0, 1), the std under its caps) instead of its mean, for
     all actions or only the magnet commands. The draws come from a generator of their own,
@@ -342,27 +354,18 @@ class SampledActions:
     """
 
     def __init__(self, inner: PolicyController, mode: str, seed: int):
-        self.inner = inner
+        super().__init__(inner, f"{mode} actions", "actions", mode)
         self.mode = mode
         self.seed = int(seed)
-        self.name = inner.name
-        self.standing = inner.standing
-        self.default_label = f"{inner.default_label} + {mode} actions"
         self._gen = None
-
-    def base_env_config(self) -> EnvConfig:
-        return self.inner.base_env_config()
 
     def bind(self, env) -> None:
         import torch
 
-        self.inner.bind(env)
+        super().bind(env)
         dev = next(self.inner.policy.parameters()).device
         self._gen = torch.Generator(device=dev)
         self._gen.manual_seed(self.seed)
-
-    def describe(self) -> dict[str, Any]:
-        return {**self.inner.describe(), "actions": self.mode}
 
     def act(self, env):
         import torch
