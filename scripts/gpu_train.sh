@@ -8,8 +8,9 @@
 # checkpoints/last.pt and the numbered checkpoints named in KEEP: what the next call
 # carries, so it stays small next to a wheel chunk and the kernel cache under the 64 MiB a
 # call may carry), $OUT/events_$NAME.tgz (this call's TensorBoard events, not carried),
-# $OUT/train_$NAME.log and $OUT/warpcache.tgz. EVAL_EPISODES=N then evaluates last.pt on the GPU (magwarp eval, N
-# episodes at p_attach 1.0 and 0.85, at most EVAL_TIMEOUT s) into $OUT/eval_$NAME.json;
+# $OUT/train_$NAME.log and $OUT/warpcache.tgz. EVAL_EPISODES=N then evaluates last.pt on
+# the GPU (magwarp eval, N episodes at p_attach 1.0 and 0.85, at most EVAL_TIMEOUT s) into
+# $OUT/eval_$NAME.json;
 # EVAL_EXTRA goes to that eval (e.g. an env override the run trained with, without env.).
 set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1

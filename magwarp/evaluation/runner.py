@@ -171,7 +171,9 @@ def validate(opts: EvalOptions) -> None:
         raise ConfigError(
             f"--actions must be one of {', '.join(ACTION_MODES)}, got {opts.actions!r}"
         )
-    if opts.actions != "mean" and (opts.policy is None or opts.policy.endswith(".onnx")):
+    if opts.actions != "mean" and (
+        opts.policy is None or Path(opts.policy).suffix.lower() == ".onnx"
+    ):
         raise ConfigError("--actions sampled* needs a --policy checkpoint (.pt or pretrained)")
     if opts.record is not None:
         from magwarp.usd.scene import check_usd_path, require_pxr
@@ -358,26 +360,26 @@ class SampledActions(_Diagnostic):
         self.mode = mode
         self.seed = int(seed)
         self._gen = None
+        self._std = None
 
     def bind(self, env) -> None:
         import torch
 
         super().bind(env)
-        dev = next(self.inner.policy.parameters()).device
-        self._gen = torch.Generator(device=dev)
+        with torch.no_grad():  # the policy is fixed: its std is computed once
+            std = self.inner.policy.actor_critic.action_std().detach().clone()
+        if self.mode == "sampled-magnets":
+            std[:-4] = 0.0
+        self._std = std
+        self._gen = torch.Generator(device=std.device)
         self._gen.manual_seed(self.seed)
 
     def act(self, env):
         import torch
 
         mean, prob = self.inner.act(env)
-        with torch.no_grad():
-            std = self.inner.policy.actor_critic.action_std().to(mean.dtype)
-            noise = torch.randn(mean.shape, generator=self._gen, device=mean.device,
-                                dtype=mean.dtype) * std  # fmt: skip
-        if self.mode == "sampled-magnets":
-            noise[:, : mean.shape[1] - 4] = 0.0
-        return mean + noise, prob
+        noise = torch.randn(mean.shape, generator=self._gen, device=mean.device, dtype=mean.dtype)
+        return mean + noise * self._std, prob
 
 
 def make_controller(controller: str | None, policy: str | None) -> Controller:
