@@ -94,7 +94,9 @@ def _termination_kernel(
     max_tilt: wp.float32,
     contact_tol: wp.float32,
     stuck_time: wp.float32,
+    min_release_time: wp.float32,
     all_attached_time: wp.array(dtype=wp.float32),
+    release_time: wp.array(dtype=wp.float32),
     fell: wp.array(dtype=wp.int32),
     stuck: wp.array(dtype=wp.int32),
     time_out: wp.array(dtype=wp.int32),
@@ -119,10 +121,14 @@ def _termination_kernel(
     for i in range(4):
         if attached[w, i] == 0:
             all4 = 0
-    timer = wp.float32(0.0)
-    if all4 != 0:
-        timer = all_attached_time[w] + dt
+    timer = all_attached_time[w] + dt
+    release = wp.float32(0.0)
+    if all4 == 0:
+        release = release_time[w] + dt
+        if release + 0.5 * dt > min_release_time:
+            timer = 0.0
     all_attached_time[w] = timer
+    release_time[w] = release
 
     cmd = command[w]
     moving = wp.int32(1)
@@ -166,6 +172,7 @@ def check_termination(
     done: wp.array,
     cause: wp.array,
     params: TerminationParams | None = None,
+    release_time: wp.array | None = None,
 ) -> None:
     """Evaluate fell / stuck / time-out for all W worlds (one launch, dim = W).
 
@@ -182,15 +189,23 @@ def check_termination(
         attached: (W, 4) int32, 1 = foot attached (EPM ON and the draw succeeded).
         command: (W,) vec3 velocity command; exactly (0, 0, 0) never triggers stuck.
         all_attached_time: (W,) float32 state [s], updated in place: + dt while all four
-            feet are attached, 0 otherwise (the env zeroes it at a reset).
+            feet are attached, 0 once a foot has been unattached for
+            params.min_release_time (at once by default; the env zeroes it at a reset).
         dt: time between checks [s] (the control period); fixed configuration.
         episode_time: (W,) float32 elapsed episode time at the end of this step [s].
         horizon: episode length [s]; time_out if episode_time >= horizon.
         fell, stuck, time_out, done, cause: (W,) int32 outputs; the flags are exclusive
             (fell first, then stuck, then time_out), cause codes as CAUSE_NAMES.
         params: thresholds (default TerminationParams()).
+        release_time: (W,) float32 state [s], updated in place: how long a foot has been
+            unattached (0 while all four are attached). Needed when
+            params.min_release_time > 0; None = a zeroed scratch array.
     """
     p = params or TerminationParams()
+    if release_time is None:
+        if p.min_release_time > 0.0:
+            raise ValueError("min_release_time > 0 needs the release_time state array")
+        release_time = wp.zeros(base_pos.shape[0], dtype=wp.float32, device=base_pos.device)
     wp.launch(
         _termination_kernel,
         dim=base_pos.shape[0],
@@ -211,7 +226,8 @@ def check_termination(
             float(p.max_tilt),
             float(p.base_contact_tol),
             float(p.stuck_time),
+            float(p.min_release_time),
         ],
-        outputs=[all_attached_time, fell, stuck, time_out, done, cause],
+        outputs=[all_attached_time, release_time, fell, stuck, time_out, done, cause],
         device=base_pos.device,
     )

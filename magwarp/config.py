@@ -176,6 +176,22 @@ class CurriculumSettings:
 
 
 @dataclass(frozen=True)
+class TerminationSettings:
+    min_release_time: float = 0.0
+    """[s] how long a foot must stay unattached to restart the 5 s all-attached ("stuck")
+    timer; 0 = any unattached control step restarts it (the paper's rule, always used by
+    magwarp eval). A training run can set e.g. 0.1 so that a one-step magnet blip drawn
+    by the exploration noise no longer escapes the rule."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.min_release_time < 5.0:
+            raise ConfigError(
+                f"env.termination.min_release_time must be in [0, 5) s, "
+                f"got {self.min_release_time}"
+            )
+
+
+@dataclass(frozen=True)
 class EnvConfig:
     num_worlds: int = 16
     device: str = "cpu"
@@ -191,6 +207,7 @@ class EnvConfig:
     observations: ObservationSettings = field(default_factory=ObservationSettings)
     reward: RewardSettings = field(default_factory=RewardSettings)
     curriculum: CurriculumSettings = field(default_factory=CurriculumSettings)
+    termination: TerminationSettings = field(default_factory=TerminationSettings)
 
 
 # --------------------------------------------------------------------------- overrides

@@ -152,6 +152,7 @@ class StepBuffers:
         self.command = z(W, wp.vec3)
         self.ep_time = z(W)
         self.all_attached_time = z(W)
+        self.release_time = z(W)
         # outputs
         self.obs = z((W, layout.proprio_size))
         self.obs_filter = z((W, layout.proprio_size))
@@ -221,7 +222,9 @@ class ClimbEnv:
         self.adhesion_cfg = adhesion_config(cfg)
         self.schedule = self._schedule(cfg)
         self.reward_params = cfg.reward.params()
-        self.termination_params = TerminationParams()
+        self.termination_params = TerminationParams(
+            min_release_time=cfg.termination.min_release_time
+        )
         self.command_ranges = CommandRanges(
             vx=cfg.commands.vx, vy=cfg.commands.vy, wz=cfg.commands.wz,
             standing_fraction=cfg.commands.standing_fraction,
@@ -599,6 +602,7 @@ class ClimbEnv:
             m["base_min_z"], m["finite"], self.adhesion.attached, b.command,
             b.all_attached_time, self.control_dt, b.ep_time, self._horizon,
             b.fell, b.stuck, b.time_out, b.done, b.cause, self.termination_params,
+            b.release_time,
         )  # fmt: skip
         # a world that went non-finite earns nothing for that step (NaN would reach PPO)
         wp.launch(_zero_non_finite_reward, dim=self.num_worlds, inputs=[b.cause],
@@ -687,6 +691,7 @@ def _reset_episode_kernel(
     mask: wp.array[wp.int32],
     ep_time: wp.array[wp.float32],
     all_attached_time: wp.array[wp.float32],
+    release_time: wp.array[wp.float32],
     act: wp.array2d[wp.float32],
     act_prev: wp.array2d[wp.float32],
     act_prev2: wp.array2d[wp.float32],
@@ -700,6 +705,7 @@ def _reset_episode_kernel(
         return
     ep_time[w] = 0.0
     all_attached_time[w] = 0.0
+    release_time[w] = 0.0
     for k in range(12):
         act[w, k] = 0.0
         act_prev[w, k] = 0.0
@@ -715,8 +721,8 @@ def _reset_episode(b: StepBuffers, nominal_q: wp.array) -> None:
         _reset_episode_kernel,
         dim=b.reset_mask.shape[0],
         inputs=[b.reset_mask],
-        outputs=[b.ep_time, b.all_attached_time, b.act, b.act_prev, b.act_prev2, b.target,
-                 b.target_prev, b.target_hist, nominal_q],
+        outputs=[b.ep_time, b.all_attached_time, b.release_time, b.act, b.act_prev,
+                 b.act_prev2, b.target, b.target_prev, b.target_hist, nominal_q],
     )  # fmt: skip
 
 

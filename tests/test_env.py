@@ -17,12 +17,8 @@ HOLD_S = 3.0
 
 
 def make_env(worlds: int = 4, **kw) -> ClimbEnv:
-    cfg = EnvConfig(
-        num_worlds=worlds,
-        commands=CommandSettings(standing_fraction=1.0),
-        randomization=RandomizationSettings(enabled=False),
-        **kw,
-    )
+    kw.setdefault("commands", CommandSettings(standing_fraction=1.0))
+    cfg = EnvConfig(num_worlds=worlds, randomization=RandomizationSettings(enabled=False), **kw)
     return ClimbEnv(cfg)
 
 
@@ -187,3 +183,33 @@ def test_adhesion_approach_settings_reach_the_kernel_config():
     assert got.approach_allowance == pytest.approx(0.5e-3) and not got.approach_limit_in_contact
     with pytest.raises(ConfigError, match="approach_allowance"):
         kernel_cfg(approach_allowance=-1e-3)
+
+
+@pytest.mark.parametrize("min_release", [0.0, 0.1])
+def test_magnet_blips_escape_the_stuck_rule_only_without_a_minimum_release(min_release):
+    """On the wall under a walking command, one foot's magnet is switched off for one
+    control step every second. With the paper's rule (0) each blip restarts the 5 s
+    all-attached timer, so 5.5 s pass without "stuck"; with a 0.1 s minimum release the
+    blips do not count and the episode ends stuck after 5 s."""
+    from magwarp.config import TerminationSettings
+
+    env = make_env(
+        2, theta_deg=90.0, p_attach=1.0,
+        commands=CommandSettings(standing_fraction=0.0),
+        termination=TerminationSettings(min_release_time=min_release),
+    )  # fmt: skip
+    assert env.termination_params.min_release_time == min_release
+    on, blip = hold_actions(env, 1.0), hold_actions(env, 1.0)
+    blip[:, 12] = 0.0
+    steps_per_s = round(1.0 / env.control_dt)
+    stuck_at, fell = [], False
+    for k in range(round(5.5 / env.control_dt)):
+        env.step(blip if k % steps_per_s == steps_per_s // 2 else on)
+        fell |= bool(env.fell.numpy().any())
+        if env.stuck.numpy().all():
+            stuck_at.append(k * env.control_dt)
+    assert not fell
+    if min_release == 0.0:
+        assert stuck_at == []
+    else:
+        assert len(stuck_at) == 1 and 4.9 < stuck_at[0] < 5.1

@@ -277,3 +277,19 @@ def test_sampled_actions_draw_from_the_capped_training_distribution(mode):
     other, _ = _sampling_pair(mode, seed=6)
     assert torch.equal(again.act(None)[0], actions)
     assert not torch.equal(other.act(None)[0], actions)
+
+
+def test_evaluation_uses_the_papers_stuck_rule_whatever_trained():
+    import dataclasses
+
+    from magwarp.config import EnvConfig, TerminationSettings
+    from magwarp.errors import ConfigError
+    from magwarp.evaluation.runner import EvalOptions, eval_env_config
+
+    trained = dataclasses.replace(EnvConfig(), termination=TerminationSettings(0.1))
+    cfg = eval_env_config(trained, EvalOptions(episodes=2), False, 90.0, 1.0)
+    assert cfg.termination.min_release_time == 0.0
+    asked = EvalOptions(episodes=2, overrides=("termination.min_release_time=0.2",))
+    assert eval_env_config(trained, asked, False, 90.0, 1.0).termination.min_release_time == 0.2
+    with pytest.raises(ConfigError, match="min_release_time"):
+        TerminationSettings(min_release_time=-0.1)

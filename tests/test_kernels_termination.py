@@ -56,6 +56,8 @@ class Kernel:
         self.a["all_attached_time"] = arr("all_attached_time", wp.float32)
         self.a["state_finite"] = arr("state_finite", wp.int32)
         self.a["attached"] = arr("attached", wp.int32)
+        d.setdefault("release_time", np.zeros(w))
+        self.release = arr("release_time", wp.float32)
         self.out = {
             n: wp.zeros(w, dtype=wp.int32, device=DEVICE)
             for n in ("fell", "stuck", "time_out", "done", "cause")
@@ -64,10 +66,12 @@ class Kernel:
 
     def step(self) -> dict:
         check_termination(
-            **self.a, dt=self.dt, horizon=self.horizon, **self.out, params=self.params
-        )
+            **self.a, dt=self.dt, horizon=self.horizon, **self.out, params=self.params,
+            release_time=self.release,
+        )  # fmt: skip
         r = {n: a.numpy() for n, a in self.out.items()}
         r["all_attached_time"] = self.a["all_attached_time"].numpy()
+        r["release_time"] = self.release.numpy()
         return r
 
 
@@ -109,13 +113,23 @@ def test_kernel_matches_twin(seed: int):
         "dt": 0.02,
         "episode_time": rng.uniform(0.0, 12.0, w),
         "horizon": 10.0,
+        "release_time": rng.choice([0.0, 0.02, 0.04, 0.06, 0.08, 0.1], w),
     }
-    params = TerminationParams() if seed == 0 else TerminationParams(max_tilt=1.0, stuck_time=4.5)
+    params = (
+        TerminationParams()
+        if seed == 0
+        else TerminationParams(max_tilt=1.0, stuck_time=4.5, min_release_time=0.1)
+    )
     k = run_kernel(d, params)
     r = run_ref(d, params)
     for name in ("fell", "stuck", "time_out", "done", "cause"):
         np.testing.assert_array_equal(k[name], getattr(r, name), err_msg=name)
     np.testing.assert_array_equal(k["all_attached_time"], r.all_attached_time)
+    np.testing.assert_array_equal(k["release_time"], r.release_time)
+    if seed == 1:  # the minimum release both restarts some timers and keeps others
+        gap = np.any(att == 0, axis=1)
+        kept = gap & (r.all_attached_time > 0)
+        assert kept.any() and (gap & (r.all_attached_time == 0)).any()
     # the draw exercises every cause
     assert set(np.unique(r.cause)) == set(range(8))
     flags = r.fell + r.stuck + r.time_out
@@ -231,6 +245,63 @@ def test_stuck_timer_accumulates_and_resets():
     assert r["stuck"][1] == 0 and r["done"][1] == 0
 
 
+@pytest.mark.parametrize("backend", ["kernel", "twin"])
+def test_min_release_time_ignores_short_gaps(backend: str):
+    """With a 0.1 s minimum release a 1-step magnet blip does not restart the timer, a
+    5-step release does; the paper's rule (0) restarts it on the blip."""
+    blip = np.array([[1, 0, 1, 1]], dtype=np.int32)
+    four = np.ones((1, 4), dtype=np.int32)
+
+    def timers(min_release: float, gaps: list[int]) -> list[float]:
+        """The all-attached timer after 1 s attached, then each gap followed by 1 s."""
+        d = nominal(1)
+        params = TerminationParams(min_release_time=min_release)
+        k = Kernel(d, params)
+        state = {"t": np.zeros(1), "r": np.zeros(1)}
+
+        def step(att: np.ndarray) -> float:
+            if backend == "kernel":
+                k.a["attached"].assign(att)
+                return float(k.step()["all_attached_time"][0])
+            res = ref.check_termination_ref(
+                **{**d, "attached": att, "all_attached_time": state["t"],
+                   "release_time": state["r"]}, params=params,
+            )  # fmt: skip
+            state["t"], state["r"] = res.all_attached_time, res.release_time
+            return float(res.all_attached_time[0])
+
+        out = []
+        for _ in range(50):
+            t = step(four)
+        out.append(t)
+        for n in gaps:
+            for _ in range(n):
+                step(blip)
+            for _ in range(50):
+                t = step(four)
+            out.append(t)
+        return out
+
+    # 1.0 s, then a 1-step blip (+1 s), then 4 steps (+1 s), then 5 steps (restart)
+    np.testing.assert_allclose(timers(0.1, [1, 4, 5]), [1.0, 2.02, 3.1, 1.0], rtol=1e-4)
+    np.testing.assert_allclose(timers(0.0, [1, 4, 5]), [1.0, 1.0, 1.0, 1.0], rtol=1e-4)
+
+
+def test_min_release_time_needs_the_state():
+    d = nominal(1)
+    d["attached"] = np.array([[1, 0, 1, 1]], dtype=np.int32)
+    params = TerminationParams(min_release_time=0.1)
+    with pytest.raises(ValueError, match="release_time"):
+        ref.check_termination_ref(**{k: v for k, v in d.items() if k != "release_time"},
+                                  params=params)  # fmt: skip
+    k = Kernel(d, params)
+    with pytest.raises(ValueError, match="release_time"):
+        check_termination(**k.a, dt=k.dt, horizon=k.horizon, **k.out, params=params)
+    # the default rule runs without it (a scratch array), as before
+    r = run_ref({kk: v for kk, v in d.items() if kk != "release_time"})
+    assert r.all_attached_time[0] == 0.0
+
+
 def test_fell_cause_ref_shared_function():
     d = nominal(3)
     d["base_pos"][1, 2] = 0.5
@@ -247,3 +318,5 @@ def test_params_validation():
         TerminationParams(stuck_time=0.0)
     with pytest.raises(ValueError):
         TerminationParams(max_tilt=4.0)
+    with pytest.raises(ValueError):
+        TerminationParams(min_release_time=-0.1)

@@ -7,6 +7,12 @@ tilted more than 90 deg from the surface normal, base body touching the surface,
 non-finite state. "Stuck": all four feet attached continuously for more than 5.0 s under
 a non-zero command (the standing command (0, 0, 0) never triggers it).
 
+``min_release_time`` (default 0, the paper's rule: any step with a foot unattached restarts
+the all-attached timer) makes a release count only once a foot has stayed unattached that
+long; a shorter gap, such as a one-step magnet blip from exploration noise with the foot
+still on the steel, neither restarts the timer nor pauses it. Training can use it to close
+that escape from the rule; evaluation keeps the paper's rule.
+
 Cause codes, one per world: 0 none, 1 speed along gravity, 2 height above the surface,
 3 tilt, 4 base touching the surface, 5 non-finite state, 6 stuck, 7 time-out. When several
 hold, the first in the priority order 5, 1, 2, 3, 4, 6, 7 is reported (a non-finite state
@@ -65,10 +71,15 @@ class TerminationParams:
     """[m] fell if the lowest point of the base collision box is at or below this height."""
     stuck_time: float = 5.0
     """[s] stuck if all four feet stay attached continuously longer than this."""
+    min_release_time: float = 0.0
+    """[s] a foot must stay unattached this long (rounded to whole checks) for the
+    all-attached timer to restart; 0 = any unattached check restarts it (the paper)."""
 
     def __post_init__(self) -> None:
         if self.max_fall_speed <= 0 or self.max_height <= 0 or self.stuck_time <= 0:
             raise ValueError("termination thresholds must be positive")
+        if not self.min_release_time >= 0.0:
+            raise ValueError("min_release_time must be >= 0")
         if not 0.0 < self.max_tilt <= np.pi:
             raise ValueError("max_tilt must be in (0, pi]")
 
@@ -82,6 +93,7 @@ class TerminationResult(NamedTuple):
     done: np.ndarray  # (W,) int32
     cause: np.ndarray  # (W,) int32 cause code
     all_attached_time: np.ndarray  # (W,) float32, updated timer
+    release_time: np.ndarray  # (W,) float32, updated time since a foot became unattached
 
 
 def _v3(x: np.ndarray) -> np.ndarray:
@@ -145,12 +157,31 @@ def is_standing_command(command: np.ndarray) -> np.ndarray:
 
 
 def update_attached_time(
-    attached: np.ndarray, all_attached_time: np.ndarray, dt: float
-) -> np.ndarray:
-    """(W,) float32 timer: + dt while all four feet are attached, 0 as soon as one is not."""
+    attached: np.ndarray,
+    all_attached_time: np.ndarray,
+    dt: float,
+    release_time: np.ndarray | None = None,
+    min_release_time: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
+    """The (W,) float32 all-attached timer and release timer after one check.
+
+    While all four feet are attached: timer + dt, release 0. Otherwise release + dt, and
+    the timer restarts at 0 once release + dt/2 > ``min_release_time`` (so 0 restarts it
+    at once, the paper's rule); a shorter gap keeps counting it (+ dt).
+    ``release_time`` None means zeros, valid only with ``min_release_time`` 0.
+    """
     all4 = np.all(np.asarray(attached).reshape(-1, 4) != 0, axis=1)
     t = np.asarray(all_attached_time, dtype=np.float32).reshape(-1)
-    return np.where(all4, t + np.float32(dt), np.float32(0.0)).astype(np.float32)
+    if release_time is None:
+        if min_release_time > 0.0:
+            raise ValueError("min_release_time > 0 needs the release_time state")
+        release_time = np.zeros_like(t)
+    r = np.asarray(release_time, dtype=np.float32).reshape(-1)
+    dt32 = np.float32(dt)
+    r_new = np.where(all4, np.float32(0.0), r + dt32).astype(np.float32)
+    released = ~all4 & (r_new + np.float32(0.5) * dt32 > np.float32(min_release_time))
+    t_new = np.where(released, np.float32(0.0), t + dt32).astype(np.float32)
+    return t_new, r_new
 
 
 def check_termination_ref(
@@ -167,6 +198,7 @@ def check_termination_ref(
     episode_time: np.ndarray,
     horizon: float,
     params: TerminationParams | None = None,
+    release_time: np.ndarray | None = None,
 ) -> TerminationResult:
     """Fell / stuck / time-out per world, and the updated all-attached timer.
 
@@ -177,10 +209,14 @@ def check_termination_ref(
         dt: time since the previous check [s] (the control period).
         episode_time: (W,) elapsed episode time at the end of this step [s].
         horizon: episode length [s]; time_out if episode_time >= horizon.
+        release_time: (W,) time a foot has been unattached before this step [s] (not
+            modified; None = zeros, only with ``params.min_release_time`` 0).
     """
     p = params or TerminationParams()
     cause = fell_cause_ref(base_pos, base_lin_vel, gravity, base_up, base_min_z, state_finite, p)
-    timer = update_attached_time(attached, all_attached_time, dt)
+    timer, release = update_attached_time(
+        attached, all_attached_time, dt, release_time, p.min_release_time
+    )
     fell = cause != CAUSE_NONE
     stuck = ~fell & (timer > np.float32(p.stuck_time)) & ~is_standing_command(command)
     et = np.asarray(episode_time, dtype=np.float32).reshape(-1)
@@ -195,4 +231,5 @@ def check_termination_ref(
         done=(fell | stuck | time_out).astype(i32),
         cause=cause,
         all_attached_time=timer,
+        release_time=release,
     )

@@ -24,8 +24,10 @@ clock and adhesion outputs are not refreshed by the reset and are still the step
 
 Evaluation conditions are the same for every controller: the adhesion section is the
 default realistic model (``adhesion.mode = "realistic"``, whatever a policy was trained
-with) with ``--patches``; only p_attach, theta and the patches change, and ``--set`` may
-change other keys (not the ones the options pin).
+with) with ``--patches``, and the termination section is the paper's stuck rule (a
+training run's ``env.termination.min_release_time`` is not carried over); only p_attach,
+theta and the patches change, and ``--set`` may change other keys (not the ones the
+options pin).
 """
 
 from __future__ import annotations
@@ -40,7 +42,14 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from magwarp.config import AdhesionSettings, EnvConfig, apply_overrides, patch_rects, to_dict
+from magwarp.config import (
+    AdhesionSettings,
+    EnvConfig,
+    TerminationSettings,
+    apply_overrides,
+    patch_rects,
+    to_dict,
+)
 from magwarp.errors import ConfigError, DeviceError, MagwarpError
 from magwarp.evaluation.metrics import EpisodeLog, summarize
 
@@ -424,6 +433,7 @@ def eval_env_config(
         sim=dataclasses.replace(base.sim, episode_length_s=float(opts.horizon_s)),
         adhesion=dataclasses.replace(AdhesionSettings(), patches=opts.patches),
         commands=dataclasses.replace(base.commands, standing_fraction=1.0 if standing else 0.0),
+        termination=TerminationSettings(),  # the paper's stuck rule, whatever trained
     )
     cfg = apply_overrides(cfg, list(opts.overrides))
     if cfg.adhesion.mode != "realistic":  # unreachable through --set (pinned): a safeguard
