@@ -130,6 +130,10 @@ class ObservationSettings:
     """Control steps of measured joint position/velocity history (t-1 .. t-h)."""
     filter_alpha: float = 0.35
     noise: bool = True
+    critic_stuck_clock: bool = False
+    """Append the all-attached timer / 5 s (the stuck rule's clock) to the critic's
+    privileged state (31 entries instead of 30), so the value sees a stuck termination
+    coming. A checkpoint trained without it resumes with zero critic weights for it."""
 
 
 @dataclass(frozen=True)

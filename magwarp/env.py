@@ -53,7 +53,8 @@ ESTIMATOR_TARGETS = ("base_lin_vel", 3), ("foot_height", 4), ("contact", 4)
 PRIVILEGED_SIZE = 3 + 3 + 4 + 4 + 4 + 4 + 1 + 2 + 2 + 3
 """true base lin vel (3) and ang vel (3) in the heading frame, foot heights (4), contacts
 (4), attachment (4), adhesion force / F0 (4), friction (1), joint kp, kd (2), ankle kp, kd
-(2, x1/0.05 and x1/0.001), gravity direction in the base frame (3)."""
+(2, x1/0.05 and x1/0.001), gravity direction in the base frame (3); with
+``env.observations.critic_stuck_clock`` one more: the all-attached timer / stuck time."""
 
 _LAWS = {"reluctance": ref_adh.LAW_RELUCTANCE, "exponential": ref_adh.LAW_EXPONENTIAL}
 _MODES = {"realistic": ref_adh.MODE_REALISTIC, "ideal": ref_adh.MODE_IDEAL}
@@ -122,7 +123,7 @@ def resolve_device(name: str) -> str:
 class StepBuffers:
     """Per-world Warp arrays the step reads and writes (allocated once)."""
 
-    def __init__(self, num_worlds: int, layout, device: str):
+    def __init__(self, num_worlds: int, layout, device: str, privileged_size: int):
         W = num_worlds
         z = lambda shape, dt=wp.float32: wp.zeros(shape, dtype=dt, device=device)  # noqa: E731
         self.actions = z((W, NUM_ACTIONS))
@@ -156,7 +157,7 @@ class StepBuffers:
         # outputs
         self.obs = z((W, layout.proprio_size))
         self.obs_filter = z((W, layout.proprio_size))
-        self.privileged = z((W, PRIVILEGED_SIZE))
+        self.privileged = z((W, privileged_size))
         self.estimator_target = z((W, 11))
         self.terms = z((W, len(REWARD_TERMS)))
         self.factor = z(W)
@@ -193,7 +194,7 @@ class ClimbEnv:
     """Batched climbing env. Actions (W, 16): 12 joint actions then 4 magnet commands.
 
     Torch views (shared memory): ``obs`` (W, P) proprioceptive observation,
-    ``privileged`` (W, PRIVILEGED_SIZE), ``estimator_target`` (W, 11), ``reward`` (W,),
+    ``privileged`` (W, privileged_size), ``estimator_target`` (W, 11), ``reward`` (W,),
     ``terms`` (W, 16) reward terms in ``REWARD_TERMS`` order, ``done``, ``time_out``,
     ``fell``, ``stuck`` (W,) int32, ``actions`` (W, 16) input buffer.
     """
@@ -225,6 +226,7 @@ class ClimbEnv:
         self.termination_params = TerminationParams(
             min_release_time=cfg.termination.min_release_time
         )
+        self.privileged_size = PRIVILEGED_SIZE + int(cfg.observations.critic_stuck_clock)
         self.command_ranges = CommandRanges(
             vx=cfg.commands.vx, vy=cfg.commands.vy, wz=cfg.commands.wz,
             standing_fraction=cfg.commands.standing_fraction,
@@ -239,7 +241,7 @@ class ClimbEnv:
 
         with wp.ScopedDevice(self.device):
             self._build_sim()
-            self.buf = StepBuffers(W, self.layout, self.device)
+            self.buf = StepBuffers(W, self.layout, self.device, self.privileged_size)
             self._obs_consts = kobs.ObservationConstants.create(self.layout, self.device)
             self.adhesion = kadh.AdhesionState(W, self.device)
             patches = parse_patches(cfg.adhesion.patches)
@@ -648,7 +650,9 @@ class ClimbEnv:
             dim=self.num_worlds,
             inputs=[m["base_lin_vel_h"], m["base_ang_vel_h"], m["foot_z"], self.adhesion.contact,
                     self.adhesion.attached, self.adhesion.force_n, self.adhesion_cfg.f0,
-                    b.friction, b.kp, b.kd, b.ankle_kp, b.ankle_kd, m["gravity_b"]],
+                    b.friction, b.kp, b.kd, b.ankle_kp, b.ankle_kd, m["gravity_b"],
+                    b.all_attached_time, float(self.termination_params.stuck_time),
+                    int(self.cfg.observations.critic_stuck_clock)],
             outputs=[b.privileged, b.estimator_target],
         )  # fmt: skip
 
@@ -777,6 +781,9 @@ def _assemble_privileged(
     ankle_kp: wp.array[wp.float32],
     ankle_kd: wp.array[wp.float32],
     gravity_b: wp.array[wp.vec3],
+    all_attached_time: wp.array[wp.float32],
+    stuck_time: float,
+    stuck_clock: int,
     priv: wp.array2d[wp.float32],
     est: wp.array2d[wp.float32],
 ):
@@ -801,3 +808,5 @@ def _assemble_privileged(
     priv[w, 24] = kd[w]
     priv[w, 25] = ankle_kp[w] / 0.05
     priv[w, 26] = ankle_kd[w] / 0.001
+    if stuck_clock != 0:
+        priv[w, 30] = all_attached_time[w] / stuck_time

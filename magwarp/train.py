@@ -666,7 +666,7 @@ def build_session(
     import torch
     import warp as wp
 
-    from magwarp.rl import OnPolicyRunner, check_layout_hash, restore
+    from magwarp.rl import OnPolicyRunner, check_layout_hash, restore, widen_privileged
 
     rank = comm.rank if comm is not None else 0
     env_cfg, learner_seed = cfg.env, cfg.run.seed
@@ -692,6 +692,8 @@ def build_session(
     runner = OnPolicyRunner(env, cfg.ppo.to_ppo_config(), seed=learner_seed, comm=comm)
     if ckpt is not None:
         check_layout_hash(ckpt, env.layout.hash())
+        if cfg.env.observations.critic_stuck_clock:  # a checkpoint trained without it
+            ckpt = widen_privileged(ckpt, runner)
         restore(runner, ckpt, rng=rank == 0)
         rng = ckpt["extra"].get("warp_rng")
         if rank == 0 and rng is not None and tuple(rng.shape) == (env.num_worlds,):

@@ -213,3 +213,17 @@ def test_magnet_blips_escape_the_stuck_rule_only_without_a_minimum_release(min_r
         assert stuck_at == []
     else:
         assert len(stuck_at) == 1 and 4.9 < stuck_at[0] < 5.1
+
+
+def test_critic_stuck_clock_is_the_last_privileged_entry():
+    from magwarp.config import ObservationSettings
+    from magwarp.env import PRIVILEGED_SIZE
+
+    assert make_env(1).privileged.shape[1] == PRIVILEGED_SIZE
+    env = make_env(2, theta_deg=90.0, p_attach=1.0,
+                   observations=ObservationSettings(critic_stuck_clock=True))  # fmt: skip
+    assert env.privileged.shape[1] == PRIVILEGED_SIZE + 1
+    run(env, hold_actions(env, 1.0), 1.0)
+    clock = env.privileged[:, -1].numpy()
+    np.testing.assert_allclose(clock, env.buf.all_attached_time.numpy() / 5.0, rtol=1e-6)
+    assert (clock > 0.15).all()  # ~1 s of the 5 s attached

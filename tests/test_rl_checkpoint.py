@@ -162,3 +162,35 @@ def test_layout_hash_check(tmp_path):
         check_layout_hash(ckpt, "def456")
     with pytest.raises(CheckpointError, match="no obs_layout_hash"):
         check_layout_hash({"extra": {}}, "abc123")
+
+
+def test_widen_privileged_keeps_every_value_and_trains_on():
+    """A checkpoint resumed with one more privileged entry (the stuck clock): the critic's
+    values are unchanged whatever the new entry holds, and training then uses it."""
+    from magwarp.rl import widen_privileged
+    from magwarp.rl.checkpoint import checkpoint_dict
+
+    src = _runner(seed=1)
+    src.learn(0, 3)
+    ckpt = checkpoint_dict(src, EXTRA)
+    wide = OnPolicyRunner(ToyVecEnv(num_worlds=16, privileged_dim=4, seed=5), CFG, seed=1)
+    with pytest.raises(CheckpointError, match="privileged"):
+        restore(wide, ckpt)
+    restore(wide, widen_privileged(ckpt, wide))
+    assert ckpt["actor_critic"]["critic.0.weight"].shape[1] == src.policy.actor_obs_dim + 3
+    g = torch.Generator().manual_seed(0)
+    actor_obs = torch.randn(32, src.policy.actor_obs_dim, generator=g)
+    priv = torch.randn(32, 3, generator=g)
+    clock = torch.rand(32, 1, generator=g) * 5.0
+    with torch.no_grad():
+        v_old = src.policy.actor_critic.value(actor_obs, priv)
+        v_new = wide.policy.actor_critic.value(actor_obs, torch.cat([priv, clock], dim=1))
+    torch.testing.assert_close(v_new, v_old)
+    norm = wide.policy.privileged_normalizer
+    assert norm.mean[-1] == 0.0 and norm.var[-1] == 1.0
+    torch.testing.assert_close(norm.mean[:3], src.policy.privileged_normalizer.mean)
+    wide.learn(3, 5)
+    assert wide.policy.actor_critic.critic[0].weight[:, -1].abs().max() > 0.0
+    assert widen_privileged(checkpoint_dict(wide), wide)["dims"]["privileged"] == 4
+    with pytest.raises(CheckpointError, match="cannot shrink"):
+        widen_privileged(checkpoint_dict(wide), src)

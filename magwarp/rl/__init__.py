@@ -13,6 +13,7 @@ from magwarp.rl.checkpoint import (
     load_checkpoint,
     restore,
     save_checkpoint,
+    widen_privileged,
 )
 from magwarp.rl.networks import ActorCritic, ConcurrentPolicy, Estimator
 from magwarp.rl.normalizer import EmpiricalNormalizer
@@ -38,4 +39,5 @@ __all__ = [
     "load_checkpoint",
     "restore",
     "save_checkpoint",
+    "widen_privileged",
 ]

@@ -173,6 +173,42 @@ def check_layout_hash(ckpt: dict[str, Any], expected: str, key: str = "obs_layou
         )
 
 
+def widen_privileged(ckpt: dict[str, Any], runner) -> dict[str, Any]:
+    """A copy of ``ckpt`` whose critic takes ``runner``'s longer privileged state.
+
+    The new entries are the last ones: they get zero input weights in the critic's first
+    layer (so every value is unchanged until training moves them), normalizer mean 0 and
+    variance 1, and zero Adam moments. A checkpoint that already fits is returned as is.
+    """
+    pol = runner.policy
+    old, new = int(ckpt["dims"]["privileged"]), int(pol.privileged_dim)
+    if old == new:
+        return ckpt
+    if old > new:
+        raise CheckpointError(
+            f"checkpoint privileged state has {old} entries, this env {new}: it cannot shrink"
+        )
+    extra = new - old
+    name = "critic.0.weight"
+    ac = dict(ckpt["actor_critic"])
+    weight = ac[name]
+    ac[name] = torch.cat([weight, weight.new_zeros(weight.shape[0], extra)], dim=1)
+    norm = dict(ckpt["privileged_normalizer"])
+    norm["mean"] = torch.cat([norm["mean"], norm["mean"].new_zeros(extra)])
+    norm["var"] = torch.cat([norm["var"], norm["var"].new_ones(extra)])
+    optim = {**ckpt["optimizer"], "state": dict(ckpt["optimizer"]["state"])}
+    index = [n for n, _ in pol.actor_critic.named_parameters()].index(name)
+    if index in optim["state"]:
+        moments = dict(optim["state"][index])
+        for key in ("exp_avg", "exp_avg_sq"):
+            m = moments[key]
+            moments[key] = torch.cat([m, m.new_zeros(m.shape[0], extra)], dim=1)
+        optim["state"][index] = moments
+    dims = {**ckpt["dims"], "privileged": new}
+    return {**ckpt, "actor_critic": ac, "privileged_normalizer": norm, "optimizer": optim,
+            "dims": dims}  # fmt: skip
+
+
 def restore(
     runner, ckpt: dict[str, Any], *, optimizer: bool = True, rng: bool = True
 ) -> dict[str, Any]:
