@@ -188,9 +188,12 @@ class TerminationSettings:
     by the exploration noise no longer escapes the rule."""
 
     def __post_init__(self) -> None:
-        if not 0.0 <= self.min_release_time < 5.0:
+        from magwarp.kernels.reference.termination import TerminationParams
+
+        stuck_time = TerminationParams.stuck_time  # a release longer than it never counts
+        if not 0.0 <= self.min_release_time < stuck_time:
             raise ConfigError(
-                f"env.termination.min_release_time must be in [0, 5) s, "
+                f"env.termination.min_release_time must be in [0, {stuck_time:g}) s, "
                 f"got {self.min_release_time}"
             )
 

@@ -375,10 +375,11 @@ class SampledActions(_Diagnostic):
         import torch
 
         super().bind(env)
+        actor_critic = self.inner.policy.actor_critic
         with torch.no_grad():  # the policy is fixed: its std is computed once
-            std = self.inner.policy.actor_critic.action_std().detach().clone()
+            std = actor_critic.action_std().detach().clone()
         if self.mode == "sampled-magnets":
-            std[:-4] = 0.0
+            std[: actor_critic.num_actions - actor_critic.num_magnets] = 0.0
         self._std = std
         self._gen = torch.Generator(device=std.device)
         self._gen.manual_seed(self.seed)
