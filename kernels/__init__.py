@@ -16,6 +16,7 @@ Modules:
     randomization per-episode domain-randomization draws.
     commands      velocity-command sampling.
     feedforward   static gravity compensation of the stance legs (opt-in joint torques).
+    magnets       forced magnet release in the clock's swing windows (a training aid).
 """
 
 from __future__ import annotations
@@ -77,6 +78,10 @@ _EXPORTS: dict[str, str] = {
     "stance_forces": "reference.feedforward",
     "gravity_feedforward_ref": "reference.feedforward",
     "gravity_feedforward": "feedforward",
+    # forced magnet release (training exploration aid)
+    "forced_release_ref": "reference.magnets",
+    "clock_swing_f32": "reference.magnets",
+    "forced_release": "magnets",
     # rewards and termination
     "REWARD_TERMS": "reference.rewards",
     "RewardParams": "reference.rewards",

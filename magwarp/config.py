@@ -199,6 +199,21 @@ class TerminationSettings:
 
 
 @dataclass(frozen=True)
+class ExplorationSettings:
+    forced_release: float = 0.0
+    """Fraction of the worlds (the first round(f * W)) whose magnets the gait clock switches
+    off in each leg's swing window, whatever the policy commands (its command still earns
+    R_am). A training aid that makes PPO meet the three-leg stance on the wall, which its
+    exploration noise does not reach; 0 = off, and magwarp eval always turns it off."""
+
+    def __post_init__(self) -> None:
+        if not 0.0 <= self.forced_release <= 1.0:
+            raise ConfigError(
+                f"env.exploration.forced_release must be in [0, 1], got {self.forced_release}"
+            )
+
+
+@dataclass(frozen=True)
 class EnvConfig:
     num_worlds: int = 16
     device: str = "cpu"
@@ -215,6 +230,7 @@ class EnvConfig:
     reward: RewardSettings = field(default_factory=RewardSettings)
     curriculum: CurriculumSettings = field(default_factory=CurriculumSettings)
     termination: TerminationSettings = field(default_factory=TerminationSettings)
+    exploration: ExplorationSettings = field(default_factory=ExplorationSettings)
 
 
 # --------------------------------------------------------------------------- overrides

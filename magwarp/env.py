@@ -29,6 +29,7 @@ from magwarp.kernels import adhesion as kadh
 from magwarp.kernels import commands as kcmd
 from magwarp.kernels import curriculum as kcur
 from magwarp.kernels import feedforward as kff
+from magwarp.kernels import magnets as kmag
 from magwarp.kernels import observations as kobs
 from magwarp.kernels import random as krng
 from magwarp.kernels import randomization as kdr
@@ -131,6 +132,7 @@ class StepBuffers:
         self.feedforward = z((W, 12))
         self.act, self.act_prev, self.act_prev2 = z((W, 12)), z((W, 12)), z((W, 12))
         self.magnet = z((W, 4))
+        self.magnet_applied = z((W, 4))  # after env.exploration.forced_release
         self.target, self.target_prev, self.target_applied = z((W, 12)), z((W, 12)), z((W, 12))
         self.target_hist = z((W, 2, 12))
         self.q_hist = z((W, layout.history, 12))
@@ -249,6 +251,10 @@ class ClimbEnv:
             self._patch_world = wp.full(len(patches), -1, dtype=wp.int32, device=self.device)
             self._nominal_q = wp.array(self.rl.nominal_q.astype(np.float32), dtype=wp.float32)
             krng.seed_rng(cfg.seed, self.buf.rng)
+            self.forced_release_worlds = round(cfg.exploration.forced_release * W)
+            forced = np.zeros(W, dtype=np.int32)
+            forced[: self.forced_release_worlds] = 1
+            self._forced = wp.array(forced, dtype=wp.int32)
         self._graphs: dict[tuple[int, int], object] = {}
         self._theta_applied: float | None = None
         self._torch_views()
@@ -556,11 +562,16 @@ class ClimbEnv:
             b.actions, self._nominal_q, sim.action_scale, sim.action_clip, b.act, b.act_prev,
             b.act_prev2, b.magnet, b.target, b.target_prev, b.target_hist,
         )  # fmt: skip
+        magnet = b.magnet  # the command the adhesion model and the feed-forward receive
+        if self.forced_release_worlds:
+            kmag.forced_release(b.magnet, b.ep_time, self.control_dt, b.command, self._forced,
+                                b.magnet_applied)  # fmt: skip
+            magnet = b.magnet_applied
         if not use_ff and sim.gravity_feedforward:
             kff.gravity_feedforward(
                 self.state_0.body_q, self.model.body_com, self.model.body_mass,
                 self._ff_body_start, self.rl.bodies_per_world, self.model.gravity,
-                self._foot_body, self._face_center, b.magnet, self.adhesion.attached,
+                self._foot_body, self._face_center, magnet, self.adhesion.attached,
                 self._ff_hinge_body,
                 self._ff_hinge_anchor, self._ff_hinge_axis, self.robot.actuator.effort_limit,
                 b.feedforward,
@@ -580,7 +591,7 @@ class ClimbEnv:
             kadh.adhesion_step(
                 self.adhesion, self.adhesion_cfg, self.state_0.body_q, self.model.body_com,
                 self._foot_body, self._face_points, self._face_weights, self._face_normal,
-                b.magnet, b.contact_prob, use_geometric, b.u_adhesion, b.prob_attach,
+                magnet, b.contact_prob, use_geometric, b.u_adhesion, b.prob_attach,
                 b.adhesion_on, self._patches, self._patch_world, self.physics_dt,
                 self.state_0.body_f, self.state_0.body_qd, self.model.body_mass,
             )  # fmt: skip

@@ -227,3 +227,49 @@ def test_critic_stuck_clock_is_the_last_privileged_entry():
     clock = env.privileged[:, -1].numpy()
     np.testing.assert_allclose(clock, env.buf.all_attached_time.numpy() / 5.0, rtol=1e-6)
     assert (clock > 0.15).all()  # ~1 s of the 5 s attached
+
+
+def test_forced_release_switches_the_swing_magnet_off_in_the_marked_worlds_only():
+    """On the wall under walking commands, every magnet commanded ON, half the worlds forced.
+    World 0's swing foot comes off in its clock window while the policy's command stays ON
+    for the reward; holding the nominal pose (no three-leg stance) it falls within one gait
+    period. World 1 keeps four magnets and stays."""
+    from magwarp.kernels.reference.magnets import clock_swing_f32
+
+    from magwarp.config import ExplorationSettings
+
+    env = make_env(
+        2, theta_deg=90.0, p_attach=1.0,
+        commands=CommandSettings(standing_fraction=0.0),
+        exploration=ExplorationSettings(forced_release=0.5),
+    )  # fmt: skip
+    assert env.forced_release_worlds == 1
+    on = hold_actions(env, 1.0)
+    fell_at = []
+    for k in range(round(1.2 / env.control_dt)):
+        t_next = env.buf.ep_time.numpy() + np.float32(env.control_dt)
+        env.step(on)
+        swing = clock_swing_f32(t_next)
+        applied = env.buf.magnet_applied.numpy()
+        assert (env.buf.magnet.numpy() == 1.0).all()  # the policy's command, for R_am
+        assert env.adhesion.attached.numpy()[1].all() and not env.done.numpy()[1]
+        if fell_at:
+            continue
+        np.testing.assert_array_equal(applied[0], np.where(swing[0], 0.0, 1.0))
+        if 0.04 < t_next[0] < 0.3:  # FL's window: its foot is off, the other three hold
+            np.testing.assert_array_equal(env.adhesion.attached.numpy()[0], [1, 1, 1, 0])
+        if env.fell.numpy()[0]:
+            fell_at.append(k * env.control_dt)
+    assert len(fell_at) == 1 and 0.3 < fell_at[0] < 1.2
+
+
+def test_evaluation_never_forces_a_release():
+    from magwarp.config import ExplorationSettings
+    from magwarp.errors import ConfigError
+    from magwarp.evaluation.runner import EvalOptions, eval_env_config
+
+    trained = dataclasses.replace(EnvConfig(), exploration=ExplorationSettings(0.5))
+    cfg = eval_env_config(trained, EvalOptions(episodes=2), False, 90.0, 1.0)
+    assert cfg.exploration.forced_release == 0.0
+    with pytest.raises(ConfigError, match="forced_release"):
+        ExplorationSettings(forced_release=1.5)

@@ -182,11 +182,12 @@ def test_resume_in_place_keeps_earlier_rows(runs, tmp_path):
 
 def test_resume_adds_the_critic_stuck_clock(runs, tmp_path):
     """A run trained without the clock resumes with it: one more privileged entry, and
-    the rule settings are recorded in the resumed run's config."""
+    the rule and exploration settings are recorded in the resumed run's config."""
     out = tmp_path / "E"
     main(["train", "--resume", str(runs["ckpt"]), "--out", str(out), "--iterations", "3",
           "--set", "env.observations.critic_stuck_clock=true",
-          "--set", "env.termination.min_release_time=0.1"])  # fmt: skip
+          "--set", "env.termination.min_release_time=0.1",
+          "--set", "env.exploration.forced_release=0.5"])  # fmt: skip
     before = torch.load(runs["ckpt"], weights_only=True)
     after = torch.load(out / "checkpoints" / "last.pt", weights_only=True)
     assert after["dims"]["privileged"] == before["dims"]["privileged"] + 1
@@ -194,6 +195,7 @@ def test_resume_adds_the_critic_stuck_clock(runs, tmp_path):
     env = json.loads((out / "config.json").read_text())["config"]["env"]
     assert env["observations"]["critic_stuck_clock"] is True
     assert env["termination"]["min_release_time"] == 0.1
+    assert env["exploration"]["forced_release"] == 0.5
 
 
 def test_sigint_checkpoints_and_exits_130(tmp_path):

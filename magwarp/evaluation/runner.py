@@ -45,6 +45,7 @@ from typing import Any, Protocol
 from magwarp.config import (
     AdhesionSettings,
     EnvConfig,
+    ExplorationSettings,
     TerminationSettings,
     apply_overrides,
     patch_rects,
@@ -435,6 +436,7 @@ def eval_env_config(
         adhesion=dataclasses.replace(AdhesionSettings(), patches=opts.patches),
         commands=dataclasses.replace(base.commands, standing_fraction=1.0 if standing else 0.0),
         termination=TerminationSettings(),  # the paper's stuck rule, whatever trained
+        exploration=ExplorationSettings(),  # a training aid only
     )
     cfg = apply_overrides(cfg, list(opts.overrides))
     if cfg.adhesion.mode != "realistic":  # unreachable through --set (pinned): a safeguard

@@ -1,0 +1,38 @@
+"""NumPy twin of :mod:`magwarp.kernels.magnets` (forced magnet release in swing windows)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .observations import GAIT_PERIOD, N_LEGS
+
+
+def clock_swing_f32(t: np.ndarray, period: float = GAIT_PERIOD) -> np.ndarray:
+    """(W, 4) bool swing flags of the env's float32 clock at times ``t`` (W,) [s].
+
+    The device's operations in float32: ``frac = t / T + (i + 1) / 4``, wrapped with
+    ``floor``, ``phi = 2 pi frac``, swing iff ``0 < phi < pi / 2``.
+    """
+    f32 = np.float32
+    t = np.asarray(t, dtype=f32)[:, None]
+    off = (np.arange(N_LEGS, dtype=f32) + f32(1.0)) * f32(0.25)
+    frac = t / f32(period) + off
+    frac = frac - np.floor(frac)
+    phase = f32(2.0 * np.pi) * frac
+    return (phase > f32(0.0)) & (phase < f32(0.5 * np.pi))
+
+
+def forced_release_ref(
+    magnet: np.ndarray,
+    ep_time: np.ndarray,
+    lead: float,
+    command: np.ndarray,
+    forced: np.ndarray,
+    period: float = GAIT_PERIOD,
+) -> np.ndarray:
+    """Twin of :func:`magwarp.kernels.magnets.forced_release`: (W, 4) applied commands."""
+    t = np.asarray(ep_time, dtype=np.float32) + np.float32(lead)
+    swing = clock_swing_f32(t, period)
+    standing = np.all(np.asarray(command) == 0.0, axis=1)
+    off = swing & (np.asarray(forced) != 0)[:, None] & ~standing[:, None]
+    return np.where(off, 0.0, magnet).astype(np.float32)
