@@ -1,0 +1,105 @@
+"""Refit a checkpoint's magnet outputs to the gait clock (last actor layer only).
+
+    python scripts/fit_magnet_head.py --policy CKPT.pt|pretrained --out OUT.pt [--worlds 32]
+        [--steps 250] [--p-attach 0.85] [--ridge 1e-3] [--seed 0] [--json PATH]
+
+Builds the env the checkpoint was trained in, on the wall (theta 90 deg) at ``--p-attach``,
+with every world's magnets forced off in the clock's swing windows
+(``env.exploration.forced_release=1``: the states a policy that releases by the clock
+meets), runs the policy's mean actions for ``--steps`` control steps and refits the four
+magnet rows of the actor's last layer to the clock's stance/swing indicator
+(``magwarp.rl.magnet_head``). Joint outputs, estimator, critic and normalizers are
+unchanged. Writes ``--out`` atomically, with the fit's statistics under
+``extra["magnet_head"]``. Bad input: one line on stderr, exit 2.
+"""
+
+from __future__ import annotations
+
+import argparse
+import copy
+import dataclasses
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def refit(src: Path, out: Path, worlds: int, steps: int, p_attach: float, ridge: float,
+          seed: int) -> dict:  # fmt: skip
+    from magwarp.config import ExplorationSettings
+    from magwarp.env import ClimbEnv
+    from magwarp.evaluation.runner import PolicyController, check_device
+    from magwarp.rl.checkpoint import save_checkpoint_data
+    from magwarp.rl.magnet_head import collect_magnet_samples, fit_magnet_head
+
+    if str(src) == "pretrained":
+        from magwarp.pretrained import pretrained_checkpoint
+
+        src = pretrained_checkpoint()
+    if out.resolve() == src.resolve():
+        raise ValueError("--out must differ from --policy (the source checkpoint is kept)")
+    check_device("cpu")
+    ctl = PolicyController(src)
+    if ctl.train_env is None:
+        raise ValueError(f"{src} has no training config (not written by magwarp train)")
+    env_cfg = dataclasses.replace(
+        ctl.train_env, num_worlds=worlds, device="cpu", theta_deg=90.0, p_attach=p_attach,
+        seed=seed, exploration=ExplorationSettings(forced_release=1.0),
+    )  # fmt: skip
+    env = ClimbEnv(env_cfg, iteration=int(ctl.ckpt["iteration"]))
+    ctl.bind(env)
+    t0 = time.perf_counter()
+    feats, targets = collect_magnet_samples(ctl.policy, env, steps)
+    fit = fit_magnet_head(ctl.policy.actor_critic, feats, targets, ridge)
+    wall = time.perf_counter() - t0
+    ckpt = copy.copy(ctl.ckpt)
+    ckpt["actor_critic"] = {k: v.detach().cpu().clone()
+                            for k, v in ctl.policy.actor_critic.state_dict().items()}  # fmt: skip
+    report = {"source": str(src), "worlds": worlds, "steps": steps, "p_attach": p_attach,
+              "ridge": ridge, "seed": seed, "wall_s": wall, **dataclasses.asdict(fit)}  # fmt: skip
+    ckpt["extra"] = {**ckpt["extra"], "magnet_head": json.dumps(report)}
+    save_checkpoint_data(out, ckpt)
+    return report
+
+
+class _Parser(argparse.ArgumentParser):
+    def error(self, message: str):  # one line, not argparse's usage block
+        print(f"fit_magnet_head: error: {message}", file=sys.stderr)
+        raise SystemExit(2)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = _Parser(description=__doc__.splitlines()[0])
+    ap.add_argument("--policy", required=True, help="a magwarp train checkpoint, or pretrained")
+    ap.add_argument("--out", required=True, help="the checkpoint to write")
+    ap.add_argument("--worlds", type=int, default=32)
+    ap.add_argument("--steps", type=int, default=250, help="control steps of samples")
+    ap.add_argument("--p-attach", type=float, default=0.85)
+    ap.add_argument("--ridge", type=float, default=1e-3)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--json", default=None, help="also write the report here")
+    try:
+        a = ap.parse_args(argv)
+    except SystemExit as e:  # --help (0) or a bad option (2, already printed)
+        return int(e.code or 0)
+    from magwarp.errors import MagwarpError
+
+    try:
+        if a.worlds < 1 or a.steps < 1 or not 0.0 <= a.p_attach <= 1.0 or a.ridge < 0.0:
+            raise MagwarpError("--worlds and --steps >= 1, --p-attach in [0, 1], --ridge >= 0")
+        report = refit(Path(a.policy), Path(a.out), a.worlds, a.steps, a.p_attach, a.ridge,
+                       a.seed)  # fmt: skip
+    except (MagwarpError, ValueError) as e:
+        print(f"fit_magnet_head: error: {e}", file=sys.stderr)
+        return 2
+    if a.json:
+        with open(a.json, "w") as f:
+            f.write(json.dumps(report, indent=2) + "\n")
+    print(f"wrote {a.out}: swing windows commanded off {report['swing_off_before']:.1%} -> "
+          f"{report['swing_off_after']:.1%}, accuracy {report['accuracy_before']:.1%} -> "
+          f"{report['accuracy_after']:.1%} ({report['samples']} samples, {report['wall_s']:.0f} s)")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
