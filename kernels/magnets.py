@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import warp as wp
 
-from .observations import _leg_phase
+from .observations import _in_swing_window, _leg_phase
 from .reference.observations import GAIT_PERIOD
 
 __all__ = ["forced_release"]
@@ -33,10 +33,9 @@ def _forced_release_kernel(
     m = magnet[w, leg]
     cmd = command[w]
     standing = cmd[0] == 0.0 and cmd[1] == 0.0 and cmd[2] == 0.0
-    if forced[w] != 0 and not standing:
-        ph = _leg_phase(ep_time[w] + lead, period, leg)
-        if ph > 0.0 and ph < 0.5 * wp.pi:
-            m = 0.0
+    swing = _in_swing_window(_leg_phase(ep_time[w] + lead, period, leg))
+    if forced[w] != 0 and not standing and swing != 0:
+        m = 0.0
     magnet_applied[w, leg] = m
 
 

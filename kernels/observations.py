@@ -76,6 +76,14 @@ def _leg_phase(t: float, period: float, leg: int) -> float:
     return 2.0 * wp.pi * frac
 
 
+@wp.func
+def _in_swing_window(ph: float) -> int:
+    # the open interval (0, pi/2) of the wrapped phase
+    if ph > 0.0 and ph < 0.5 * wp.pi:
+        return 1
+    return 0
+
+
 @wp.kernel
 def _gait_clock_kernel(
     ep_time: wp.array(dtype=wp.float32),
@@ -86,10 +94,7 @@ def _gait_clock_kernel(
     w, leg = wp.tid()
     ph = _leg_phase(ep_time[w], period, leg)
     phase_out[w, leg] = ph
-    swing = 0
-    if ph > 0.0 and ph < 0.5 * wp.pi:
-        swing = 1
-    swing_out[w, leg] = swing
+    swing_out[w, leg] = _in_swing_window(ph)
 
 
 def gait_clock(

@@ -15,7 +15,6 @@ unchanged. Writes ``--out`` atomically, with the fit's statistics under
 
 from __future__ import annotations
 
-import argparse
 import copy
 import dataclasses
 import json
@@ -62,14 +61,10 @@ def refit(src: Path, out: Path, worlds: int, steps: int, p_attach: float, ridge:
     return report
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line, not argparse's usage block
-        print(f"fit_magnet_head: error: {message}", file=sys.stderr)
-        raise SystemExit(2)
-
-
 def main(argv: list[str] | None = None) -> int:
-    ap = _Parser(description=__doc__.splitlines()[0])
+    from magwarp.scripting import OneLineParser, parse_or_exit_code
+
+    ap = OneLineParser(prog="fit_magnet_head", description=__doc__.splitlines()[0])
     ap.add_argument("--policy", required=True, help="a magwarp train checkpoint, or pretrained")
     ap.add_argument("--out", required=True, help="the checkpoint to write")
     ap.add_argument("--worlds", type=int, default=32)
@@ -78,10 +73,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--ridge", type=float, default=1e-3)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="also write the report here")
-    try:
-        a = ap.parse_args(argv)
-    except SystemExit as e:  # --help (0) or a bad option (2, already printed)
-        return int(e.code or 0)
+    a = parse_or_exit_code(ap, argv)
+    if isinstance(a, int):
+        return a
     from magwarp.errors import MagwarpError
 
     try:

@@ -18,7 +18,6 @@ per-round statistics under ``extra["imitation"]``. Bad input: one line on stderr
 
 from __future__ import annotations
 
-import argparse
 import copy
 import dataclasses
 import json
@@ -98,14 +97,10 @@ def pretrain(src: Path, out: Path, worlds: int, rounds: int, steps: int, epochs:
     return report
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line, not argparse's usage block
-        print(f"mpc_pretrain: error: {message}", file=sys.stderr)
-        raise SystemExit(2)
-
-
 def main(argv: list[str] | None = None) -> int:
-    ap = _Parser(description=__doc__.splitlines()[0])
+    from magwarp.scripting import OneLineParser, parse_or_exit_code
+
+    ap = OneLineParser(prog="mpc_pretrain", description=__doc__.splitlines()[0])
     ap.add_argument("--from", dest="src", required=True,
                     help="a magwarp train checkpoint, or pretrained")  # fmt: skip
     ap.add_argument("--out", required=True, help="the pretrained checkpoint to write")
@@ -121,10 +116,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--iteration", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="also write the report here")
-    try:
-        a = ap.parse_args(argv)
-    except SystemExit as e:  # --help (0) or a bad option (2, already printed)
-        return int(e.code or 0)
+    a = parse_or_exit_code(ap, argv)
+    if isinstance(a, int):
+        return a
     from magwarp.errors import MagwarpError
 
     try:

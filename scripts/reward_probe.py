@@ -27,7 +27,6 @@ input: one line on stderr, exit code 2.
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import json
 import sys
@@ -170,14 +169,10 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
     }
 
 
-class _Parser(argparse.ArgumentParser):
-    def error(self, message: str):  # one line, not argparse's usage block
-        print(f"reward_probe: error: {message}", file=sys.stderr)
-        raise SystemExit(2)
-
-
 def main(argv: list[str] | None = None) -> int:
-    ap = _Parser(description=__doc__.splitlines()[0])
+    from magwarp.scripting import OneLineParser, parse_or_exit_code
+
+    ap = OneLineParser(prog="reward_probe", description=__doc__.splitlines()[0])
     ap.add_argument("--controller", choices=CONTROLLERS, default="policy")
     ap.add_argument("--policy", default="pretrained")
     ap.add_argument("--iteration", type=int, default=None)
@@ -193,10 +188,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", dest="overrides", action="append", default=[],
                     metavar="KEY=VALUE", help="override an env field (repeatable)")  # fmt: skip
     ap.add_argument("--json", default=None)
-    try:
-        a = ap.parse_args(argv)
-    except SystemExit as e:  # --help (0) or a bad option (2, already printed)
-        return int(e.code or 0)
+    a = parse_or_exit_code(ap, argv)
+    if isinstance(a, int):
+        return a
     from magwarp.errors import MagwarpError
 
     try:
