@@ -1,6 +1,6 @@
 """Forced magnet release: the gait clock switches a leg's EPM off in its swing window.
 
-A training aid (``env.magnets.forced_release``; ``magwarp eval`` never uses it). In the
+A training aid (``env.exploration.forced_release``; ``magwarp eval`` never uses it). In the
 worlds it marks, the magnet command that reaches the adhesion model is 0 while the leg is in
 its clock swing window and the policy's own command otherwise, so PPO meets the three-leg
 stance that its exploration noise alone never reaches on the wall (docs/results.md). The

@@ -18,6 +18,7 @@ import numpy as np
 import torch
 
 from magwarp.control.kinematics import rot_z
+from magwarp.kernels.reference.magnets import clock_swing_f32
 from magwarp.kernels.reference.observations import GAIT_PERIOD
 
 SWING_FRACTION = 0.25
@@ -29,16 +30,12 @@ LEG_OFFSET = np.array([0.25, 0.5, 0.75, 1.0])
 def env_swing(ep_time: torch.Tensor, period: float = GAIT_PERIOD) -> torch.Tensor:
     """(W, 4) bool swing flags of the env's clock at times ``ep_time`` (W,) float32 [s].
 
-    The same float32 operations as the env's ``_leg_phase``: ``frac = t / T + (i + 1) * 0.25``,
+    The same float32 operations as the env's ``_leg_phase``
+    (``magwarp.kernels.reference.magnets.clock_swing_f32``): ``frac = t / T + (i + 1) * 0.25``,
     wrapped with ``floor``, ``phi = 2 pi frac``, swing iff ``0 < phi < pi / 2``.
     """
-    t = ep_time.to(torch.float32)[:, None]
-    off = torch.tensor(LEG_OFFSET, dtype=torch.float32, device=t.device)
-    frac = t / torch.tensor(period, dtype=torch.float32, device=t.device) + off
-    frac = frac - torch.floor(frac)
-    pi = torch.tensor(np.pi, dtype=torch.float32, device=t.device)
-    phase = 2.0 * pi * frac
-    return (phase > 0.0) & (phase < 0.5 * pi)
+    t = ep_time.detach().to("cpu", torch.float32).numpy()
+    return torch.from_numpy(clock_swing_f32(t, period)).to(ep_time.device)
 
 
 BOUNDARY_TOL = 1e-6
