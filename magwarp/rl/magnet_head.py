@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
-from magwarp.kernels.reference.magnets import clock_swing_f32
-from magwarp.rl.networks import CONTACT_SLICE, ActorCritic, ConcurrentPolicy, Estimator
+from magwarp.kernels.reference.magnets import forced_release_ref
+from magwarp.rl.networks import CONTACT_SLICE, MAGNET_THRESHOLD, ActorCritic, ConcurrentPolicy
 
 __all__ = [
     "MagnetHeadFit",
@@ -29,9 +29,6 @@ __all__ = [
     "collect_magnet_samples",
     "fit_magnet_head",
 ]
-
-MAGNET_THRESHOLD = 0.5
-
 
 @dataclass(frozen=True)
 class MagnetHeadFit:
@@ -49,19 +46,18 @@ class MagnetHeadFit:
 def clock_magnet_target(t_next: np.ndarray, command: np.ndarray) -> np.ndarray:
     """(W, 4) float32 targets: 0 in the leg's clock swing window at ``t_next`` (W,) [s],
     1 elsewhere and under a standing command ``command`` (W, 3) == 0."""
-    swing = clock_swing_f32(np.asarray(t_next, dtype=np.float32))
-    standing = np.all(np.asarray(command) == 0.0, axis=1)
-    return np.where(swing & ~standing[:, None], 0.0, 1.0).astype(np.float32)
+    # an always-ON command with every world forced: what the forced env lets through
+    ones = np.ones((len(t_next), 4), dtype=np.float32)
+    return forced_release_ref(ones, t_next, 0.0, command, np.ones(len(t_next), np.int32))
 
 
 @torch.no_grad()
 def actor_features(policy: ConcurrentPolicy, obs: torch.Tensor) -> tuple[torch.Tensor, ...]:
     """For raw proprio ``obs`` (W, P): the input of the actor's last layer (W, H), the mean
     actions (W, A) and the estimator's contact probabilities (W, 4)."""
-    obs_n = policy.obs_normalizer(obs)
-    estimate = Estimator.features(policy.estimator(obs_n))
+    actor_obs, estimate = policy.actor_observation(obs)
     actor = policy.actor_critic.actor
-    feats = actor[:-1](policy.actor_input(obs_n, estimate))
+    feats = actor[:-1](actor_obs)
     return feats, actor[-1](feats), estimate[..., CONTACT_SLICE]
 
 

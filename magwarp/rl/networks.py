@@ -253,18 +253,22 @@ class ConcurrentPolicy(nn.Module):
             actor_obs, priv_n,
         )  # fmt: skip
 
-    def value(self, obs: torch.Tensor, privileged: torch.Tensor) -> torch.Tensor:
-        """(W,) critic value for raw ``obs`` and ``privileged`` (no normalizer update)."""
+    def actor_observation(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """The actor input (W, P + 11) for raw ``obs`` (W, P) and the estimator features
+        (W, 11) inside it (no normalizer update)."""
         obs_n = self.obs_normalizer(obs)
         estimate = Estimator.features(self.estimator(obs_n))
-        actor_obs = self.actor_input(obs_n, estimate)
+        return self.actor_input(obs_n, estimate), estimate
+
+    def value(self, obs: torch.Tensor, privileged: torch.Tensor) -> torch.Tensor:
+        """(W,) critic value for raw ``obs`` and ``privileged`` (no normalizer update)."""
+        actor_obs, _ = self.actor_observation(obs)
         return self.actor_critic.value(actor_obs, self.privileged_normalizer(privileged))
 
     def act_inference(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
         """Deterministic (mean) actions (W, 16) and contact probabilities (W, 4) for raw obs."""
-        obs_n = self.obs_normalizer(obs)
-        estimate = Estimator.features(self.estimator(obs_n))
-        mean, _ = self.actor_critic.distribution(self.actor_input(obs_n, estimate))
+        actor_obs, estimate = self.actor_observation(obs)
+        mean, _ = self.actor_critic.distribution(actor_obs)
         return mean, estimate[..., CONTACT_SLICE]
 
     def forward(self, obs: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
