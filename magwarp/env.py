@@ -133,6 +133,7 @@ class StepBuffers:
         self.act, self.act_prev, self.act_prev2 = z((W, 12)), z((W, 12)), z((W, 12))
         self.magnet = z((W, 4))
         self.magnet_applied = z((W, 4))  # after env.exploration.forced_release
+        self.magnet_target = z((W, 4))  # the clock's stance indicator for the next step
         self.target, self.target_prev, self.target_applied = z((W, 12)), z((W, 12)), z((W, 12))
         self.target_hist = z((W, 2, 12))
         self.q_hist = z((W, layout.history, 12))
@@ -196,7 +197,9 @@ class ClimbEnv:
     """Batched climbing env. Actions (W, 16): 12 joint actions then 4 magnet commands.
 
     Torch views (shared memory): ``obs`` (W, P) proprioceptive observation,
-    ``privileged`` (W, privileged_size), ``estimator_target`` (W, 11), ``reward`` (W,),
+    ``privileged`` (W, privileged_size), ``estimator_target`` (W, 11), ``magnet_target``
+    (W, 4) the gait clock's stance indicator for the next action (0 in the leg's swing
+    window at the step's end time, 1 elsewhere and when standing), ``reward`` (W,),
     ``terms`` (W, 16) reward terms in ``REWARD_TERMS`` order, ``done``, ``time_out``,
     ``fell``, ``stuck`` (W,) int32, ``actions`` (W, 16) input buffer.
     """
@@ -255,6 +258,8 @@ class ClimbEnv:
             forced = np.zeros(W, dtype=np.int32)
             forced[: self.forced_release_worlds] = 1
             self._forced = wp.array(forced, dtype=wp.int32)
+            self._magnet_on = wp.ones((W, 4), dtype=wp.float32)
+            self._every_world = wp.ones(W, dtype=wp.int32)
         self._graphs: dict[tuple[int, int], object] = {}
         self._theta_applied: float | None = None
         self._torch_views()
@@ -365,6 +370,7 @@ class ClimbEnv:
         self.obs = t(b.obs)
         self.privileged = t(b.privileged)
         self.estimator_target = t(b.estimator_target)
+        self.magnet_target = t(b.magnet_target)
         self.reward = t(b.reward)
         self.terms = t(b.terms)
         self.factor = t(b.factor)
@@ -653,6 +659,10 @@ class ClimbEnv:
         kobs.push_history(b.q_hist, m["q"])
         kobs.push_history(b.qd_hist, m["qd"])
         b.first_step.zero_()
+        # what a forced release of every world would let an always-ON command through: 0
+        # in the swing window the next step's R_am judges, 1 elsewhere
+        kmag.forced_release(self._magnet_on, b.ep_time, self.control_dt, b.command,
+                            self._every_world, b.magnet_target)  # fmt: skip
 
     def _privileged(self) -> None:
         b, m = self.buf, self.buf.meas

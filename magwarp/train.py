@@ -110,6 +110,12 @@ class PPOSettings:
     joint_max_std: float | None = None
     """Cap of the 12 joint actions' std (None: none). For PPO fine-tuning of a pretrained
     walk, which wider noise knocks over (docs/results.md, "Expert-guided pretraining")."""
+    magnet_loss: str = "ppo"
+    """How the 4 magnet commands learn: ppo (sampled, in PPO's likelihood; R_am shapes
+    them) or regression (the rollout applies their mean, PPO covers the joints only, and an
+    MSE to the gait clock's stance indicator trains them; docs/learning.md)."""
+    magnet_regression_coef: float = 1.0
+    """Weight of that MSE in the actor-critic's loss (magnet_loss=regression)."""
     normalize_observations: bool = True
     normalizer_clip: float = 5.0
     normalizer_update_until: int | None = None

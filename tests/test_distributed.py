@@ -64,7 +64,8 @@ def _gradients(alg: PPO, mb: MiniBatch) -> None:
 
 def _concat(batches: list[MiniBatch]) -> MiniBatch:
     names = MiniBatch.__dataclass_fields__
-    return MiniBatch(**{k: torch.cat([getattr(b, k) for b in batches]) for k in names})
+    parts = {k: [getattr(b, k) for b in batches] for k in names}
+    return MiniBatch(**{k: None if v[0] is None else torch.cat(v) for k, v in parts.items()})
 
 
 def _norm_batch(rank: int, i: int) -> torch.Tensor:

@@ -263,6 +263,32 @@ def test_forced_release_switches_the_swing_magnet_off_in_the_marked_worlds_only(
     assert len(fell_at) == 1 and 0.3 < fell_at[0] < 1.2
 
 
+def test_magnet_target_is_what_the_next_step_lets_an_on_command_through():
+    """``magnet_target`` after a reset or step is the clock's stance indicator for the next
+    action (the forced release of an always-ON command applies exactly it), standing
+    worlds included, across episode resets."""
+    from magwarp.config import ExplorationSettings
+    from magwarp.rl.magnet_head import clock_magnet_target
+
+    env = make_env(
+        4, theta_deg=90.0, p_attach=1.0,
+        sim=dataclasses.replace(SimConfig(), episode_length_s=0.4),
+        commands=CommandSettings(standing_fraction=0.5),
+        exploration=ExplorationSettings(forced_release=1.0),
+    )  # fmt: skip
+    on = hold_actions(env, 1.0)
+    seen_swing = seen_reset = False
+    for _ in range(round(0.6 / env.control_dt)):
+        target = env.magnet_target.clone().numpy()
+        t_next = env.buf.ep_time.numpy() + np.float32(env.control_dt)
+        np.testing.assert_array_equal(target, clock_magnet_target(t_next, env.buf.command.numpy()))
+        env.step(on)
+        np.testing.assert_array_equal(env.buf.magnet_applied.numpy(), target)
+        seen_swing |= bool((target == 0.0).any())
+        seen_reset |= bool(env.done.numpy().any())
+    assert seen_swing and seen_reset
+
+
 def test_evaluation_never_forces_a_release():
     from magwarp.config import ExplorationSettings
     from magwarp.errors import ConfigError

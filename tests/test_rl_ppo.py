@@ -147,6 +147,47 @@ def test_critic_warmup_value_loss_is_unclipped():
     assert all(g is not None and bool(g.abs().sum() > 0) for g in grads)
 
 
+def test_regressed_magnets_are_deterministic_outside_ppo_and_learn_their_targets():
+    """magnet_loss='regression': the rollout applies the magnet means, the stored
+    log-probability covers the 12 joints only, the magnet log-std gets no gradient, and the
+    MSE drives the magnet means to the env's 0/1 targets (the joints still learn by PPO)."""
+    env = ToyVecEnv(num_worlds=32, seed=4, fail_error=100.0)
+    cfg = PPOConfig(num_steps_per_env=16, gamma=0.5, init_std=1.0, magnet_loss="regression",
+                    **SMALL)  # fmt: skip
+    runner = OnPolicyRunner(env, cfg, seed=4)
+    ac = runner.policy.actor_critic
+    assert ac.ppo_dims == 12
+    magnet_log_std0 = ac.log_std.detach()[12:].clone()
+    probe = torch.rand(512, 6, generator=torch.Generator().manual_seed(5)) * 2 - 1
+    err0 = _mean_action_error(runner, env, probe)
+    hist = runner.learn(0, 1)
+    st = runner.storage
+    torch.testing.assert_close(st.actions[..., 12:], st.mu[..., 12:], rtol=0, atol=0)
+    z = (st.actions[..., :12] - st.mu[..., :12]) / st.sigma[..., :12]
+    joint_lp = (-0.5 * z * z - st.sigma[..., :12].log() - 0.5 * math.log(2 * math.pi)).sum(-1)
+    torch.testing.assert_close(st.log_probs, joint_lp, rtol=1e-5, atol=1e-4)
+    hist += runner.learn(1, 40)
+    torch.testing.assert_close(ac.log_std.detach()[12:], magnet_log_std0, rtol=0, atol=0)
+    assert hist[-1]["ppo/magnet_regression"] < 0.5 * hist[0]["ppo/magnet_regression"], [
+        (h["ppo/magnet_regression"], h["ppo/magnet_agreement"]) for h in hist[::8]]
+    assert hist[-1]["ppo/magnet_agreement"] > 0.9, hist[-1]["ppo/magnet_agreement"]
+    with torch.inference_mode():
+        mean, _ = runner.policy.act_inference(probe)
+    on = (env.best_action(probe)[:, 12:] >= 0.5).float()
+    assert float(((mean[:, 12:] >= 0.5).float() == on).float().mean()) > 0.9
+    joint_err = float((mean[:, :12] - env.best_action(probe)[:, :12]).square().mean())
+    assert joint_err < 0.5 * err0, (err0, joint_err)
+
+
+def test_regressed_magnets_need_an_env_with_targets():
+    env = ToyVecEnv(num_worlds=4)
+    del env.magnet_target
+    with pytest.raises(ValueError, match="magnet_target"):
+        OnPolicyRunner(env, PPOConfig(magnet_loss="regression", **SMALL))
+    with pytest.raises(ValueError, match="magnet_loss"):
+        PPOConfig(magnet_loss="bce")
+
+
 def test_callback_stops_learning():
     env = ToyVecEnv(num_worlds=4)
     runner = OnPolicyRunner(env, PPOConfig(num_steps_per_env=4, **SMALL))

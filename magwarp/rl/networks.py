@@ -21,6 +21,11 @@ the on/off choice). The magnet means start at 0.5 (an undecided magnet) and thei
 action (the mean, used in evaluation) and the sampled one decide alike (docs/training.md).
 ``joint_max_std`` (optional) caps the joint actions' std the same way, for PPO fine-tuning of
 a pretrained actor whose walk wider exploration noise would knock over (docs/results.md).
+
+With ``magnet_regression`` the magnet commands are not sampled: the rollout applies their
+mean, PPO's likelihood, KL and entropy cover the 12 joint dimensions only (``ppo_dims``),
+and the magnet outputs learn from a supervised regression loss instead (the paper's
+"activation signal trained to regress the binary contact indicator"; docs/learning.md).
 """
 
 from __future__ import annotations
@@ -75,6 +80,8 @@ class ActorCritic(nn.Module):
             parameter is left as it is; the distribution clamps it (zero gradient above).
         joint_max_std: upper bound of the joint actions' std (None: unbounded), clamped
             the same way.
+        magnet_regression: the magnet commands are deterministic (their mean) and outside
+            PPO's likelihood; a supervised loss trains them (``ppo_dims`` = the joints).
     """
 
     def __init__(
@@ -90,6 +97,7 @@ class ActorCritic(nn.Module):
         magnet_mean_init: float = MAGNET_THRESHOLD,
         magnet_max_std: float | None = None,
         joint_max_std: float | None = None,
+        magnet_regression: bool = False,
     ):
         super().__init__()
         for name, cap in (("magnet_max_std", magnet_max_std), ("joint_max_std", joint_max_std)):
@@ -99,6 +107,7 @@ class ActorCritic(nn.Module):
         self.num_magnets = int(num_magnets)
         self.magnet_max_std = None if magnet_max_std is None else float(magnet_max_std)
         self.joint_max_std = None if joint_max_std is None else float(joint_max_std)
+        self.magnet_regression = bool(magnet_regression)
         self.actor = mlp(actor_obs_dim, actor_hidden, num_actions, out_gain=0.01)
         self.critic = mlp(actor_obs_dim + privileged_dim, critic_hidden, 1, out_gain=1.0)
         log_std = torch.full((num_actions,), math.log(init_std))
@@ -107,6 +116,11 @@ class ActorCritic(nn.Module):
             with torch.no_grad():
                 self.actor[-1].bias[-num_magnets:] = magnet_mean_init
         self.log_std = nn.Parameter(log_std)
+
+    @property
+    def ppo_dims(self) -> int:
+        """Leading action dimensions that are sampled and that PPO's likelihood covers."""
+        return self.num_actions - (self.num_magnets if self.magnet_regression else 0)
 
     def action_std(self) -> torch.Tensor:
         """(num_actions,) the std the distribution uses: exp(log_std) under the caps."""
@@ -199,6 +213,7 @@ class ConcurrentPolicy(nn.Module):
         normalizer_clip: float = 5.0,
         magnet_max_std: float | None = None,
         joint_max_std: float | None = None,
+        magnet_regression: bool = False,
     ):
         super().__init__()
         if not 0 <= estimator_offset <= obs_dim:
@@ -216,7 +231,7 @@ class ConcurrentPolicy(nn.Module):
         self.actor_critic = ActorCritic(
             self.actor_obs_dim, privileged_dim, num_actions, actor_hidden, critic_hidden,
             init_std, num_magnets, magnet_init_std, magnet_mean_init, magnet_max_std,
-            joint_max_std,
+            joint_max_std, magnet_regression,
         )  # fmt: skip
 
     def actor_input(self, obs_n: torch.Tensor, estimate: torch.Tensor) -> torch.Tensor:
@@ -235,7 +250,11 @@ class ConcurrentPolicy(nn.Module):
         generator: torch.Generator | None = None,
         update_normalizers: bool = False,
     ) -> ActOutput:
-        """Sample actions for raw ``obs`` (W, P) and raw ``privileged`` (W, Q)."""
+        """Sample actions for raw ``obs`` (W, P) and raw ``privileged`` (W, Q).
+
+        Dimensions past ``actor_critic.ppo_dims`` (regressed magnets) are the mean, and the
+        log-probability covers the sampled ones only.
+        """
         if update_normalizers:
             self.obs_normalizer.update(obs)
             self.privileged_normalizer.update(privileged)
@@ -245,8 +264,11 @@ class ConcurrentPolicy(nn.Module):
         actor_obs = self.actor_input(obs_n, estimate)
         mean, std = self.actor_critic.distribution(actor_obs)
         noise = torch.randn(mean.shape, generator=generator, device=mean.device, dtype=mean.dtype)
+        d = self.actor_critic.ppo_dims
+        if d < mean.shape[-1]:
+            noise[..., d:] = 0.0
         actions = mean + std * noise
-        log_prob = ActorCritic.log_prob(actions, mean, std)
+        log_prob = ActorCritic.log_prob(actions[..., :d], mean[..., :d], std[..., :d])
         value = self.actor_critic.value(actor_obs, priv_n)
         return ActOutput(
             actions, log_prob, value, mean, std, estimate, estimate[..., CONTACT_SLICE],

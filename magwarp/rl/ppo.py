@@ -18,7 +18,7 @@ import torch
 import torch.nn.functional as F
 
 from magwarp.rl.distributed import Communicator, mean_std_from_sums
-from magwarp.rl.networks import ConcurrentPolicy
+from magwarp.rl.networks import MAGNET_THRESHOLD, ConcurrentPolicy
 from magwarp.rl.storage import MiniBatch, RolloutStorage
 
 
@@ -61,6 +61,10 @@ class PPOConfig:
     magnet_mean_init: float = 0.5
     magnet_max_std: float | None = None  # cap of the magnet commands' std (None: none)
     joint_max_std: float | None = None  # cap of the joint actions' std (None: none)
+    # magnet commands: "ppo" (sampled, in the likelihood) or "regression" (deterministic,
+    # trained by an MSE to the env's magnet_target; PPO covers the joints only)
+    magnet_loss: str = "ppo"
+    magnet_regression_coef: float = 1.0
     # observation normalization
     normalize_observations: bool = True
     normalizer_clip: float = 5.0
@@ -78,6 +82,11 @@ class PPOConfig:
                 "advantage_normalization must be 'rollout', 'minibatch' or 'none', "
                 f"got {self.advantage_normalization!r}"
             )
+        if self.magnet_loss not in ("ppo", "regression"):
+            raise ValueError(f"magnet_loss must be 'ppo' or 'regression', got {self.magnet_loss!r}")
+        if not self.magnet_regression_coef >= 0.0:
+            coef = self.magnet_regression_coef
+            raise ValueError(f"magnet_regression_coef must be >= 0, got {coef}")
         for name in ("magnet_max_std", "joint_max_std"):
             cap = getattr(self, name)
             if cap is not None and not cap > 0.0:
@@ -131,6 +140,17 @@ def estimator_losses(
     bce = F.binary_cross_entropy_with_logits(raw[:, 7:11], target[:, 7:11], reduction="none")
     c = (bce * w).sum() / (4.0 * n)
     return v, h, c
+
+
+def magnet_regression_loss(
+    magnet_mean: torch.Tensor, target: torch.Tensor
+) -> tuple[torch.Tensor, torch.Tensor]:
+    """(MSE of the magnet means (B, 4) to their 0/1 targets, fraction of (sample, magnet)
+    pairs on the target's side of the activation threshold)."""
+    mse = (magnet_mean - target).square().mean()
+    with torch.no_grad():
+        agree = ((magnet_mean >= MAGNET_THRESHOLD) == (target >= MAGNET_THRESHOLD)).float().mean()
+    return mse, agree
 
 
 def normalize(x: torch.Tensor, mean: torch.Tensor, std: torch.Tensor) -> torch.Tensor:
@@ -219,8 +239,9 @@ class PPO:
         """
         c, ac = self.cfg, self.policy.actor_critic
         mean, std = ac.distribution(mb.actor_obs)
+        d = ac.ppo_dims  # the regressed magnets are outside the likelihood, KL and entropy
         with torch.no_grad():
-            kl = gaussian_kl(mb.mu, mb.sigma, mean, std).mean()
+            kl = gaussian_kl(mb.mu[:, :d], mb.sigma[:, :d], mean[:, :d], std[:, :d]).mean()
         adv = mb.advantages
         norm_mb = c.advantage_normalization == "minibatch"
         est_div = None
@@ -233,8 +254,8 @@ class PPO:
         if c.schedule == "adaptive" and train_actor:
             # One host read per mini-batch (not in the env step loop).
             self._adapt_learning_rate(float(kl))
-        log_prob = ac.log_prob(mb.actions, mean, std)
-        entropy = ac.entropy(std).mean()
+        log_prob = ac.log_prob(mb.actions[:, :d], mean[:, :d], std[:, :d])
+        entropy = ac.entropy(std[:, :d]).mean()
         ratio = torch.exp(log_prob - mb.log_probs)
         surr = -torch.min(
             ratio * adv, torch.clamp(ratio, 1.0 - c.clip_param, 1.0 + c.clip_param) * adv
@@ -248,8 +269,16 @@ class PPO:
         else:
             value_loss = (value - mb.returns).square().mean()
         loss = c.value_loss_coef * value_loss
+        extra: dict[str, torch.Tensor] = {}
         if train_actor:
             loss = loss + surr - c.entropy_coef * entropy
+        if d < mean.shape[-1]:
+            if mb.magnet_target is None:
+                raise ValueError("magnet_loss='regression' needs mini-batches with magnet_target")
+            reg, agree = magnet_regression_loss(mean[:, d:], mb.magnet_target)
+            if train_actor:
+                loss = loss + c.magnet_regression_coef * reg
+            extra = {"magnet_regression": reg.detach(), "magnet_agreement": agree}
         self.optimizer.zero_grad(set_to_none=True)
         loss.backward()
         if self.comm is not None:
@@ -261,6 +290,7 @@ class PPO:
         return {
             "surrogate": surr.detach(), "value": value_loss.detach(),
             "entropy": entropy.detach(), "kl": kl, "clip_fraction": clip_frac.detach(),
+            **extra,
         }, est_div  # fmt: skip
 
     def estimator_gradients(
@@ -314,8 +344,9 @@ class PPO:
 
         Keys: surrogate, value, entropy, kl, clip_fraction, lr (after the update),
         action_std, estimator (weighted total), estimator_lin_vel (MSE, (m/s)^2),
-        estimator_height (MSE, m^2), estimator_contact (BCE). With ``comm``, every loss is
-        the mean over the ranks.
+        estimator_height (MSE, m^2), estimator_contact (BCE); with regressed magnets also
+        magnet_regression (MSE) and magnet_agreement (fraction on the target's side of
+        0.5). With ``comm``, every loss is the mean over the ranks.
         """
         c = self.cfg
         sums: dict[str, torch.Tensor] = {}

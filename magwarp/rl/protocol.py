@@ -14,6 +14,10 @@ rollout storage copies). After ``reset()`` and after every ``step()``:
   env has already reset the world), ``time_out`` (W,) int32 (1 = ended by the time limit,
   bootstrapped by the learner; implies ``done``).
 
+An env may also have ``magnet_target`` (W, 4): the 0/1 magnet commands wanted for the
+action about to be taken (magwarp's ClimbEnv: the gait clock's stance indicator); PPO's
+``magnet_loss='regression'`` needs it.
+
 ``estimator_target`` = [base linear velocity (3), foot heights (4), contact 0/1 (4)];
 ``estimator_offset`` is the proprio index before which the 11 estimator outputs are
 inserted to form the actor input. ``step`` returns ``(obs, reward, done, extras)``;
@@ -69,8 +73,9 @@ class ToyVecEnv:
     Each step draws a fresh context z ~ U[-1, 1]^P (the obs); the best action is
     a* = M z (a fixed random matrix, magnets included) and the reward is
     -mean_j (a_j - a*_j)^2, so an optimal policy scores 0 and a random N(0, 1) one about
-    -(1 + mean a*^2). Estimator targets are known functions of z: "velocity" = first 3
-    rows of a fixed matrix times z, "heights" = 0.05 * sigmoid(...) m, contacts = (... > 0).
+    -(1 + mean a*^2). ``magnet_target`` is (a*'s magnet part >= 0.5). Estimator targets
+    are known functions of z: "velocity" = first 3 rows of a fixed matrix times z,
+    "heights" = 0.05 * sigmoid(...) m, contacts = (... > 0).
     Episodes last ``episode_length`` steps (time-out, cause 7) unless the squared error
     exceeds ``fail_error`` (cause 1). Deterministic given ``seed``.
     """
@@ -108,6 +113,7 @@ class ToyVecEnv:
         self.obs = z(W, obs_dim)
         self.privileged = z(W, privileged_dim)
         self.estimator_target = z(W, 11)
+        self.magnet_target = z(W, 4)
         self.reward = z(W)
         self.done = z(W, dt=torch.int32)
         self.time_out = z(W, dt=torch.int32)
@@ -127,6 +133,8 @@ class ToyVecEnv:
         self.estimator_target[:, 3:7] = 0.05 * torch.sigmoid(e[:, 3:7])
         self.estimator_target[:, 7:] = (e[:, 7:] > 0).float()
         self.privileged.copy_(self.obs[:, : self._privileged_dim])
+        if self.num_actions >= 4:
+            self.magnet_target.copy_((self.best_action(self.obs)[:, -4:] >= 0.5).float())
 
     def set_iteration(self, iteration: int) -> None:
         self.iteration = int(iteration)

@@ -82,6 +82,7 @@ class OnPolicyRunner:
                 cfg.actor_hidden, cfg.critic_hidden, cfg.estimator_hidden, cfg.init_std,
                 cfg.magnet_init_std, cfg.magnet_mean_init, cfg.normalize_observations,
                 cfg.normalizer_clip, cfg.magnet_max_std, cfg.joint_max_std,
+                cfg.magnet_loss == "regression",
             ).to(self.device)  # fmt: skip
         self.action_generator = torch.Generator(device=self.device)
         self.action_generator.manual_seed(self.seed)
@@ -94,9 +95,13 @@ class OnPolicyRunner:
             self.policy.obs_normalizer.all_reduce = comm.all_reduce_sum_
             self.policy.privileged_normalizer.all_reduce = comm.all_reduce_sum_
             self.broadcast_from_main()
+        self._regress_magnets = cfg.magnet_loss == "regression"
+        if self._regress_magnets and getattr(env, "magnet_target", None) is None:
+            raise ValueError("ppo magnet_loss='regression' needs an env with a magnet_target")
+        n_magnets = self.num_actions - self.policy.actor_critic.ppo_dims
         self.storage = RolloutStorage(
             cfg.num_steps_per_env, W, self.policy.actor_obs_dim, priv_dim, self.num_actions,
-            device=self.device,
+            device=self.device, magnet_target_dim=n_magnets,
         )  # fmt: skip
         # reward terms (extras["terms"] columns) and per-world scalars logged as terms too
         self._env_terms: tuple[str, ...] = tuple(getattr(env, "term_names", ()) or ())
@@ -162,6 +167,7 @@ class OnPolicyRunner:
             st.add_inputs(
                 out.actor_obs, out.privileged_n, env.estimator_target, mask, out.actions,
                 out.value, out.log_prob, out.mean, out.std,
+                env.magnet_target if self._regress_magnets else None,
             )  # fmt: skip
             obs, reward, done, extras = env.step(out.actions, contact_prob=out.contact_prob)
             st.add_outcome(reward, done, env.time_out)

@@ -23,6 +23,7 @@ class MiniBatch:
     log_probs: torch.Tensor
     mu: torch.Tensor
     sigma: torch.Tensor
+    magnet_target: torch.Tensor | None = None  # (B, 4) the env's magnet targets, if stored
 
 
 class RolloutStorage:
@@ -44,6 +45,7 @@ class RolloutStorage:
         num_actions: int,
         estimator_dim: int = 11,
         device: str | torch.device = "cpu",
+        magnet_target_dim: int = 0,
     ):
         T, W = int(num_steps), int(num_worlds)
         self.num_steps, self.num_worlds = T, W
@@ -61,6 +63,7 @@ class RolloutStorage:
         self.log_probs = z(T, W)
         self.mu = z(T, W, num_actions)
         self.sigma = z(T, W, num_actions)
+        self.magnet_target = z(T, W, magnet_target_dim) if magnet_target_dim else None
         self.returns = z(T, W)
         self.advantages = z(T, W)
         self.step = 0
@@ -79,8 +82,12 @@ class RolloutStorage:
         log_probs: torch.Tensor,
         mu: torch.Tensor,
         sigma: torch.Tensor,
+        magnet_target: torch.Tensor | None = None,
     ) -> None:
-        """Copy (clone) the pre-step tensors into slot ``step``."""
+        """Copy (clone) the pre-step tensors into slot ``step``.
+
+        ``magnet_target`` is stored when the storage was built with a ``magnet_target_dim``.
+        """
         if self.step >= self.num_steps:
             raise RuntimeError("rollout storage is full; call clear()")
         t = self.step
@@ -93,6 +100,10 @@ class RolloutStorage:
         self.log_probs[t].copy_(log_probs)
         self.mu[t].copy_(mu)
         self.sigma[t].copy_(sigma)
+        if self.magnet_target is not None:
+            if magnet_target is None:
+                raise ValueError("this storage keeps magnet targets; pass magnet_target")
+            self.magnet_target[t].copy_(magnet_target)
 
     def add_outcome(
         self, rewards: torch.Tensor, dones: torch.Tensor, time_outs: torch.Tensor
@@ -148,13 +159,11 @@ class RolloutStorage:
         n = self.num_steps * self.num_worlds
         if not 1 <= num_mini_batches <= n:
             raise ValueError(f"num_mini_batches must be in [1, {n}], got {num_mini_batches}")
-        flat = {
-            name: getattr(self, name).flatten(0, 1)
-            for name in (
-                "actor_obs", "privileged", "estimator_target", "estimator_mask", "actions",
-                "values", "advantages", "returns", "log_probs", "mu", "sigma",
-            )
-        }  # fmt: skip
+        names = ["actor_obs", "privileged", "estimator_target", "estimator_mask", "actions",
+                 "values", "advantages", "returns", "log_probs", "mu", "sigma"]  # fmt: skip
+        if self.magnet_target is not None:
+            names.append("magnet_target")
+        flat = {name: getattr(self, name).flatten(0, 1) for name in names}
         for _ in range(num_epochs):
             perm = torch.randperm(n, generator=generator).to(self.device)
             for idx in torch.tensor_split(perm, num_mini_batches):
