@@ -1,12 +1,14 @@
 """Refit a checkpoint's magnet outputs to the gait clock (last actor layer only).
 
     python scripts/fit_magnet_head.py --policy CKPT.pt|pretrained --out OUT.pt [--worlds 32]
-        [--steps 250] [--p-attach 0.85] [--ridge 1e-3] [--seed 0] [--json PATH]
+        [--steps 250] [--p-attach 0.85] [--ridge 1e-3] [--seed 0] [--forced-release 1.0]
+        [--json PATH]
 
 Builds the env the checkpoint was trained in, on the wall (theta 90 deg) at ``--p-attach``,
-with every world's magnets forced off in the clock's swing windows
-(``env.exploration.forced_release=1``: the states a policy that releases by the clock
-meets), runs the policy's mean actions for ``--steps`` control steps and refits the four
+with the magnets of a ``--forced-release`` fraction of the worlds (default all) forced off
+in the clock's swing windows (``env.exploration.forced_release``: the states a policy that
+releases by the clock meets; the other worlds show the states its own commands lead to,
+so that the fit cannot lean on the contact estimate alone), runs the policy's mean actions for ``--steps`` control steps and refits the four
 magnet rows of the actor's last layer to the clock's stance/swing indicator
 (``magwarp.rl.magnet_head``). Joint outputs, estimator, critic and normalizers are
 unchanged. Writes ``--out`` atomically, with the fit's statistics under
@@ -24,7 +26,7 @@ from pathlib import Path
 
 
 def refit(src: Path, out: Path, worlds: int, steps: int, p_attach: float, ridge: float,
-          seed: int) -> dict:  # fmt: skip
+          seed: int, forced_release: float = 1.0) -> dict:  # fmt: skip
     from magwarp.config import ExplorationSettings
     from magwarp.env import ClimbEnv
     from magwarp.evaluation.runner import PolicyController, check_device
@@ -43,7 +45,7 @@ def refit(src: Path, out: Path, worlds: int, steps: int, p_attach: float, ridge:
         raise ValueError(f"{src} has no training config (not written by magwarp train)")
     env_cfg = dataclasses.replace(
         ctl.train_env, num_worlds=worlds, device="cpu", theta_deg=90.0, p_attach=p_attach,
-        seed=seed, exploration=ExplorationSettings(forced_release=1.0),
+        seed=seed, exploration=ExplorationSettings(forced_release=forced_release),
     )  # fmt: skip
     env = ClimbEnv(env_cfg, iteration=int(ctl.ckpt["iteration"]))
     ctl.bind(env)
@@ -55,7 +57,8 @@ def refit(src: Path, out: Path, worlds: int, steps: int, p_attach: float, ridge:
     ckpt["actor_critic"] = {k: v.detach().cpu().clone()
                             for k, v in ctl.policy.actor_critic.state_dict().items()}  # fmt: skip
     report = {"source": str(src), "worlds": worlds, "steps": steps, "p_attach": p_attach,
-              "ridge": ridge, "seed": seed, "wall_s": wall, **dataclasses.asdict(fit)}  # fmt: skip
+              "ridge": ridge, "seed": seed, "forced_release": forced_release, "wall_s": wall,
+              **dataclasses.asdict(fit)}  # fmt: skip
     ckpt["extra"] = {**ckpt["extra"], "magnet_head": json.dumps(report)}
     save_checkpoint_data(out, ckpt)
     return report
@@ -72,6 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--p-attach", type=float, default=0.85)
     ap.add_argument("--ridge", type=float, default=1e-3)
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--forced-release", type=float, default=1.0,
+                    help="fraction of the worlds whose swing magnets are forced off")  # fmt: skip
     ap.add_argument("--json", default=None, help="also write the report here")
     a = parse_or_exit_code(ap, argv)
     if isinstance(a, int):
@@ -79,10 +84,12 @@ def main(argv: list[str] | None = None) -> int:
     from magwarp.errors import MagwarpError
 
     try:
-        if a.worlds < 1 or a.steps < 1 or not 0.0 <= a.p_attach <= 1.0 or a.ridge < 0.0:
-            raise MagwarpError("--worlds and --steps >= 1, --p-attach in [0, 1], --ridge >= 0")
+        if (a.worlds < 1 or a.steps < 1 or not 0.0 <= a.p_attach <= 1.0 or a.ridge < 0.0
+                or not 0.0 <= a.forced_release <= 1.0):  # fmt: skip
+            raise MagwarpError("--worlds and --steps >= 1, --p-attach and --forced-release in "
+                               "[0, 1], --ridge >= 0")  # fmt: skip
         report = refit(Path(a.policy), Path(a.out), a.worlds, a.steps, a.p_attach, a.ridge,
-                       a.seed)  # fmt: skip
+                       a.seed, a.forced_release)  # fmt: skip
     except (MagwarpError, ValueError) as e:
         print(f"fit_magnet_head: error: {e}", file=sys.stderr)
         return 2

@@ -69,7 +69,7 @@ def test_script_writes_a_checkpoint_with_only_the_magnet_rows_changed(script, tm
 
     src, out = pretrained_checkpoint(), tmp_path / "head.pt"
     rc = script.main(["--policy", str(src), "--out", str(out), "--worlds", "2", "--steps", "20",
-                      "--json", str(tmp_path / "r.json")])  # fmt: skip
+                      "--forced-release", "0.5", "--json", str(tmp_path / "r.json")])  # fmt: skip
     assert rc == 0
     old, new = load_checkpoint(src), load_checkpoint(out)
     changed = [k for k in old["actor_critic"]
@@ -81,6 +81,7 @@ def test_script_writes_a_checkpoint_with_only_the_magnet_rows_changed(script, tm
         assert str(old[part]) == str(new[part])
     report = json.loads(new["extra"]["magnet_head"])
     assert report["samples"] == 40 and report == json.loads((tmp_path / "r.json").read_text())
+    assert report["forced_release"] == 0.5
 
 
 @pytest.mark.parametrize(
@@ -89,6 +90,7 @@ def test_script_writes_a_checkpoint_with_only_the_magnet_rows_changed(script, tm
         (["--policy", "missing.pt", "--out", "x.pt"], "checkpoint not found"),
         (["--policy", "a.pt", "--out", "x.pt", "--steps", "0"], "--steps >= 1"),
         (["--policy", "a.pt", "--out", "x.pt", "--ridge", "-1"], "--ridge >= 0"),
+        (["--policy", "a.pt", "--out", "x.pt", "--forced-release", "1.5"], "--forced-release"),
         (["--out", "x.pt"], "--policy"),
     ],
 )
