@@ -8,11 +8,11 @@ Builds the env the checkpoint was trained in, on the wall (theta 90 deg) at ``--
 with the magnets of a ``--forced-release`` fraction of the worlds (default all) forced off
 in the clock's swing windows (``env.exploration.forced_release``: the states a policy that
 releases by the clock meets; the other worlds show the states its own commands lead to,
-so that the fit cannot lean on the contact estimate alone), runs the policy's mean actions for ``--steps`` control steps and refits the four
-magnet rows of the actor's last layer to the clock's stance/swing indicator
-(``magwarp.rl.magnet_head``). Joint outputs, estimator, critic and normalizers are
-unchanged. Writes ``--out`` atomically, with the fit's statistics under
-``extra["magnet_head"]``. Bad input: one line on stderr, exit 2.
+so that the fit cannot lean on the contact estimate alone), runs the policy's mean
+actions for ``--steps`` control steps and refits the four magnet rows of the actor's last
+layer to the clock's stance/swing indicator (``magwarp.rl.magnet_head``). Joint outputs,
+estimator, critic and normalizers are unchanged. Writes ``--out`` atomically, with the
+fit's statistics under ``extra["magnet_head"]``. Bad input: one line on stderr, exit 2.
 """
 
 from __future__ import annotations
