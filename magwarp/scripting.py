@@ -1,12 +1,13 @@
-"""Argument parsing shared by the programs under ``scripts/``: bad input is one line on
-stderr and exit code 2, never argparse's usage block or a traceback."""
+"""What the programs under ``scripts/`` share: bad input is one line on stderr and exit
+code 2, never argparse's usage block or a traceback; reports are written as JSON."""
 
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 
-__all__ = ["OneLineParser", "parse_or_exit_code"]
+__all__ = ["OneLineParser", "error_exit_code", "parse_or_exit_code", "write_report"]
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -24,3 +25,18 @@ def parse_or_exit_code(ap: argparse.ArgumentParser, argv: list[str] | None):
         return ap.parse_args(argv)
     except SystemExit as e:
         return int(e.code or 0)
+
+
+def error_exit_code(prog: str, error: Exception) -> int:
+    """Print ``PROG: error: MESSAGE`` on stderr; the exit code of bad input, 2."""
+    print(f"{prog}: error: {error}", file=sys.stderr)
+    return 2
+
+
+def write_report(path: str | None, report: dict) -> str:
+    """The report as indented JSON text, also written to ``path`` when one is given."""
+    text = json.dumps(report, indent=2)
+    if path:
+        with open(path, "w") as f:
+            f.write(text + "\n")
+    return text

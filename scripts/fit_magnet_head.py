@@ -65,7 +65,12 @@ def refit(src: Path, out: Path, worlds: int, steps: int, p_attach: float, ridge:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from magwarp.scripting import OneLineParser, parse_or_exit_code
+    from magwarp.scripting import (
+        OneLineParser,
+        error_exit_code,
+        parse_or_exit_code,
+        write_report,
+    )
 
     ap = OneLineParser(prog="fit_magnet_head", description=__doc__.splitlines()[0])
     ap.add_argument("--policy", required=True, help="a magwarp train checkpoint, or pretrained")
@@ -91,11 +96,8 @@ def main(argv: list[str] | None = None) -> int:
         report = refit(Path(a.policy), Path(a.out), a.worlds, a.steps, a.p_attach, a.ridge,
                        a.seed, a.forced_release)  # fmt: skip
     except (MagwarpError, ValueError) as e:
-        print(f"fit_magnet_head: error: {e}", file=sys.stderr)
-        return 2
-    if a.json:
-        with open(a.json, "w") as f:
-            f.write(json.dumps(report, indent=2) + "\n")
+        return error_exit_code("fit_magnet_head", e)
+    write_report(a.json, report)
     print(f"wrote {a.out}: swing windows commanded off {report['swing_off_before']:.1%} -> "
           f"{report['swing_off_after']:.1%}, accuracy {report['accuracy_before']:.1%} -> "
           f"{report['accuracy_after']:.1%} ({report['samples']} samples, {report['wall_s']:.0f} s)")

@@ -98,7 +98,12 @@ def pretrain(src: Path, out: Path, worlds: int, rounds: int, steps: int, epochs:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from magwarp.scripting import OneLineParser, parse_or_exit_code
+    from magwarp.scripting import (
+        OneLineParser,
+        error_exit_code,
+        parse_or_exit_code,
+        write_report,
+    )
 
     ap = OneLineParser(prog="mpc_pretrain", description=__doc__.splitlines()[0])
     ap.add_argument("--from", dest="src", required=True,
@@ -130,11 +135,8 @@ def main(argv: list[str] | None = None) -> int:
                           a.p_attach, a.iteration, a.seed, a.expert_share,
                           a.share_decay)  # fmt: skip
     except (MagwarpError, ValueError) as e:
-        print(f"mpc_pretrain: error: {e}", file=sys.stderr)
-        return 2
-    if a.json:
-        with open(a.json, "w") as f:
-            f.write(json.dumps(report, indent=2) + "\n")
+        return error_exit_code("mpc_pretrain", e)
+    write_report(a.json, report)
     print(f"wrote {a.out} ({report['wall_s']:.0f} s)")
     return 0
 

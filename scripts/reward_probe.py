@@ -28,7 +28,6 @@ input: one line on stderr, exit code 2.
 from __future__ import annotations
 
 import dataclasses
-import json
 import sys
 
 import numpy as np
@@ -170,7 +169,12 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
 
 
 def main(argv: list[str] | None = None) -> int:
-    from magwarp.scripting import OneLineParser, parse_or_exit_code
+    from magwarp.scripting import (
+        OneLineParser,
+        error_exit_code,
+        parse_or_exit_code,
+        write_report,
+    )
 
     ap = OneLineParser(prog="reward_probe", description=__doc__.splitlines()[0])
     ap.add_argument("--controller", choices=CONTROLLERS, default="policy")
@@ -204,13 +208,8 @@ def main(argv: list[str] | None = None) -> int:
                     a.gravity_feedforward, a.contact, a.action_noise,
                     tuple(a.overrides))  # fmt: skip
     except (MagwarpError, ValueError) as e:
-        print(f"reward_probe: error: {e}", file=sys.stderr)
-        return 2
-    text = json.dumps(out, indent=2)
-    if a.json:
-        with open(a.json, "w") as f:
-            f.write(text + "\n")
-    print(text)
+        return error_exit_code("reward_probe", e)
+    print(write_report(a.json, out))
     return 0
 
 
