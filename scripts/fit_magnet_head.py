@@ -65,14 +65,9 @@ def refit(src: Path, out: Path, worlds: int, steps: int, p_attach: float, ridge:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from magwarp.scripting import (
-        OneLineParser,
-        error_exit_code,
-        parse_or_exit_code,
-        write_report,
-    )
+    from magwarp import scripting
 
-    ap = OneLineParser(prog="fit_magnet_head", description=__doc__.splitlines()[0])
+    ap = scripting.OneLineParser(prog="fit_magnet_head", description=__doc__.splitlines()[0])
     ap.add_argument("--policy", required=True, help="a magwarp train checkpoint, or pretrained")
     ap.add_argument("--out", required=True, help="the checkpoint to write")
     ap.add_argument("--worlds", type=int, default=32)
@@ -83,7 +78,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--forced-release", type=float, default=1.0,
                     help="fraction of the worlds whose swing magnets are forced off")  # fmt: skip
     ap.add_argument("--json", default=None, help="also write the report here")
-    a = parse_or_exit_code(ap, argv)
+    a = scripting.parse_or_exit_code(ap, argv)
     if isinstance(a, int):
         return a
     from magwarp.errors import MagwarpError
@@ -96,8 +91,8 @@ def main(argv: list[str] | None = None) -> int:
         report = refit(Path(a.policy), Path(a.out), a.worlds, a.steps, a.p_attach, a.ridge,
                        a.seed, a.forced_release)  # fmt: skip
     except (MagwarpError, ValueError) as e:
-        return error_exit_code("fit_magnet_head", e)
-    write_report(a.json, report)
+        return scripting.error_exit_code(ap.prog, e)
+    scripting.write_report(a.json, report)
     print(f"wrote {a.out}: swing windows commanded off {report['swing_off_before']:.1%} -> "
           f"{report['swing_off_after']:.1%}, accuracy {report['accuracy_before']:.1%} -> "
           f"{report['accuracy_after']:.1%} ({report['samples']} samples, {report['wall_s']:.0f} s)")

@@ -98,14 +98,9 @@ def pretrain(src: Path, out: Path, worlds: int, rounds: int, steps: int, epochs:
 
 
 def main(argv: list[str] | None = None) -> int:
-    from magwarp.scripting import (
-        OneLineParser,
-        error_exit_code,
-        parse_or_exit_code,
-        write_report,
-    )
+    from magwarp import scripting
 
-    ap = OneLineParser(prog="mpc_pretrain", description=__doc__.splitlines()[0])
+    ap = scripting.OneLineParser(prog="mpc_pretrain", description=__doc__.splitlines()[0])
     ap.add_argument("--from", dest="src", required=True,
                     help="a magwarp train checkpoint, or pretrained")  # fmt: skip
     ap.add_argument("--out", required=True, help="the pretrained checkpoint to write")
@@ -121,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--iteration", type=int, default=None)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--json", default=None, help="also write the report here")
-    a = parse_or_exit_code(ap, argv)
+    a = scripting.parse_or_exit_code(ap, argv)
     if isinstance(a, int):
         return a
     from magwarp.errors import MagwarpError
@@ -135,8 +130,8 @@ def main(argv: list[str] | None = None) -> int:
                           a.p_attach, a.iteration, a.seed, a.expert_share,
                           a.share_decay)  # fmt: skip
     except (MagwarpError, ValueError) as e:
-        return error_exit_code("mpc_pretrain", e)
-    write_report(a.json, report)
+        return scripting.error_exit_code(ap.prog, e)
+    scripting.write_report(a.json, report)
     print(f"wrote {a.out} ({report['wall_s']:.0f} s)")
     return 0
 

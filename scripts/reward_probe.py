@@ -169,14 +169,9 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
 
 
 def main(argv: list[str] | None = None) -> int:
-    from magwarp.scripting import (
-        OneLineParser,
-        error_exit_code,
-        parse_or_exit_code,
-        write_report,
-    )
+    from magwarp import scripting
 
-    ap = OneLineParser(prog="reward_probe", description=__doc__.splitlines()[0])
+    ap = scripting.OneLineParser(prog="reward_probe", description=__doc__.splitlines()[0])
     ap.add_argument("--controller", choices=CONTROLLERS, default="policy")
     ap.add_argument("--policy", default="pretrained")
     ap.add_argument("--iteration", type=int, default=None)
@@ -192,7 +187,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--set", dest="overrides", action="append", default=[],
                     metavar="KEY=VALUE", help="override an env field (repeatable)")  # fmt: skip
     ap.add_argument("--json", default=None)
-    a = parse_or_exit_code(ap, argv)
+    a = scripting.parse_or_exit_code(ap, argv)
     if isinstance(a, int):
         return a
     from magwarp.errors import MagwarpError
@@ -208,8 +203,8 @@ def main(argv: list[str] | None = None) -> int:
                     a.gravity_feedforward, a.contact, a.action_noise,
                     tuple(a.overrides))  # fmt: skip
     except (MagwarpError, ValueError) as e:
-        return error_exit_code("reward_probe", e)
-    print(write_report(a.json, out))
+        return scripting.error_exit_code(ap.prog, e)
+    print(scripting.write_report(a.json, out))
     return 0
 
 
