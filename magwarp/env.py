@@ -670,7 +670,8 @@ class ClimbEnv:
             _assemble_privileged,
             dim=self.num_worlds,
             inputs=[m["base_lin_vel_h"], m["base_ang_vel_h"], m["foot_z"], self.adhesion.contact,
-                    self.adhesion.attached, self.adhesion.force_n, self.adhesion_cfg.f0,
+                    self.adhesion.attached, self.adhesion.force_n, b.reset_mask,
+                    self.adhesion.epm_on, self.adhesion.draw_ok, self.adhesion_cfg.f0,
                     b.friction, b.kp, b.kd, b.ankle_kp, b.ankle_kd, m["gravity_b"],
                     b.all_attached_time, float(self.termination_params.stuck_time),
                     int(self.cfg.observations.critic_stuck_clock)],
@@ -795,6 +796,9 @@ def _assemble_privileged(
     contact: wp.array2d[wp.int32],
     attached: wp.array2d[wp.int32],
     force_n: wp.array2d[wp.float32],
+    reset_mask: wp.array[wp.int32],
+    epm_on: wp.array2d[wp.int32],
+    draw_ok: wp.array2d[wp.int32],
     f0: float,
     friction: wp.array[wp.float32],
     kp: wp.array[wp.float32],
@@ -818,12 +822,21 @@ def _assemble_privileged(
         priv[w, 27 + i] = g[i]
         est[w, i] = v[i]
     for j in range(4):
+        c = float(contact[w, j])
+        att = float(attached[w, j])
+        f = force_n[w, j] / f0
+        if reset_mask[w] != 0:
+            # the adhesion outputs are still the ended episode's last step; the robot was
+            # placed flush on the surface, attached where its draw succeeded, no force yet
+            c = 1.0
+            att = float(epm_on[w, j] * draw_ok[w, j])
+            f = 0.0
         priv[w, 6 + j] = foot_z[w, j]
-        priv[w, 10 + j] = float(contact[w, j])
-        priv[w, 14 + j] = float(attached[w, j])
-        priv[w, 18 + j] = force_n[w, j] / f0
+        priv[w, 10 + j] = c
+        priv[w, 14 + j] = att
+        priv[w, 18 + j] = f
         est[w, 3 + j] = foot_z[w, j]
-        est[w, 7 + j] = float(contact[w, j])
+        est[w, 7 + j] = c
     priv[w, 22] = friction[w]
     priv[w, 23] = kp[w]
     priv[w, 24] = kd[w]

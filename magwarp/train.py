@@ -89,8 +89,10 @@ class PPOSettings:
     estimator_height_weight: float = 100.0
     """Foot heights in m: x100 weighs a 1 cm error like a 0.1 m/s velocity error."""
     estimator_contact_weight: float = 1.0
-    estimator_skip_reset_samples: bool = True
-    """Mask the estimator sample right after each reset (its target is the terminal state)."""
+    estimator_skip_reset_samples: bool = False
+    """Mask the estimator sample right after each reset, for an env whose targets there are
+    the terminal state's. ClimbEnv's describe the new episode since 2026-12-14 (the eighth
+    session); checkpoints from before save True, so a resumed run keeps it unless set."""
     actor_hidden: str = "256,128,64"
     """Actor MLP hidden sizes, comma-separated."""
     critic_hidden: str = "256,128,64"

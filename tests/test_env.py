@@ -124,6 +124,29 @@ def test_penetration_under_full_magnetic_load_is_small():
     assert env.adhesion.min_gap.numpy().min() > -1.0e-3  # less than 1 mm
 
 
+def test_a_reset_world_reports_its_new_episode_to_the_estimator_and_critic():
+    """The step that ends a fall resets the world: the estimator targets and the privileged
+    contact/attachment then describe the robot placed on the wall, not the fall."""
+    for p_attach in (1.0, 0.0):
+        env = make_env(2, theta_deg=90.0, p_attach=p_attach)
+        seen = []
+
+        def grab(e, seen=seen):
+            if (e.done != 0).any():
+                seen.append((e.done.clone(), e.estimator_target.clone(), e.privileged.clone(),
+                             e.adhesion.draw_ok.numpy().copy()))  # fmt: skip
+
+        run(env, hold_actions(env, 0.0), 1.5, grab)  # magnets off: it falls
+        assert seen, "the robot did not fall"
+        done, est, priv, draw = seen[0]
+        w = done.numpy() != 0
+        assert (est[w, 7:11] == 1).all()  # every foot is on the surface again
+        assert (priv[w, 10:14] == 1).all()
+        np.testing.assert_array_equal(priv[w, 14:18].numpy(), draw[w].astype(np.float32))
+        assert (priv[w, 14:18] == float(p_attach)).all()
+        np.testing.assert_allclose(est[w, 3:7].numpy(), 0.0, atol=1e-3)  # foot heights
+
+
 def test_tensors_share_memory_with_warp_arrays():
     env = make_env(2, theta_deg=0.0)
     b = env.buf

@@ -93,10 +93,23 @@ def test_runner_stats_and_env_calls():
         assert math.isfinite(s[key])
     p = env.last_contact_prob
     assert p.shape == (W, 4) and bool(((p >= 0) & (p <= 1)).all())
-    # the estimator mask drops the sample right after each reset
+    # by default every sample trains the estimator (the env's targets after a reset are
+    # the new episode's)
+    assert bool((runner.storage.estimator_mask == 1).all())
+    assert bool((runner.storage.dones == 1).any())
+
+
+def test_estimator_mask_drops_the_sample_after_each_reset_when_asked():
+    W, T, L = 8, 12, 4
+    env = ToyVecEnv(num_worlds=W, episode_length=L, fail_error=1e9)
+    cfg = PPOConfig(num_steps_per_env=T, estimator_skip_reset_samples=True, **SMALL)
+    runner = OnPolicyRunner(env, cfg, seed=0)
+    runner.learn(0, 1)
     st = runner.storage
+    assert bool((st.estimator_mask[0] == 1).all())
     for t in range(1, T):
         assert torch.equal(st.estimator_mask[t], 1.0 - st.dones[t - 1])
+    assert bool((st.estimator_mask == 0).any())
 
 
 def test_critic_warmup_holds_the_actor_and_trains_the_critic():

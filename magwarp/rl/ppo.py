@@ -51,7 +51,7 @@ class PPOConfig:
     estimator_lin_vel_weight: float = 1.0
     estimator_height_weight: float = 100.0  # heights in m: x100 = MSE in (10 cm)^2
     estimator_contact_weight: float = 1.0
-    estimator_skip_reset_samples: bool = True
+    estimator_skip_reset_samples: bool = False  # True for an env with terminal-state targets
     # networks
     actor_hidden: tuple[int, ...] = (256, 128, 64)
     critic_hidden: tuple[int, ...] = (256, 128, 64)

@@ -6,10 +6,11 @@ rollout storage copies). After ``reset()`` and after every ``step()``:
 
 * ``obs`` (W, P) is the proprioceptive observation of the state the next action acts on
   (post-reset for worlds that just ended);
-* ``privileged`` (W, Q) and ``estimator_target`` (W, 11) should describe the same state.
-  An env may instead leave the *terminal* (pre-reset) state there for worlds that were
-  just reset (magwarp's ClimbEnv does): the runner drops those samples from the estimator
-  loss (``PPOConfig.estimator_skip_reset_samples``);
+* ``privileged`` (W, Q) and ``estimator_target`` (W, 11) should describe the same state
+  (magwarp's ClimbEnv does, reset worlds included). An env may instead leave the
+  *terminal* (pre-reset) state there for worlds that were just reset: then
+  ``PPOConfig.estimator_skip_reset_samples = True`` drops those samples from the
+  estimator loss;
 * ``reward`` (W,) float, ``done`` (W,) int32 (1 = the episode ended in this step, the
   env has already reset the world), ``time_out`` (W,) int32 (1 = ended by the time limit,
   bootstrapped by the learner; implies ``done``).
