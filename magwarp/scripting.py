@@ -6,8 +6,15 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+from collections.abc import Callable
 
-__all__ = ["OneLineParser", "error_exit_code", "parse_or_exit_code", "write_report"]
+__all__ = [
+    "OneLineParser",
+    "error_exit_code",
+    "parse_or_exit_code",
+    "report_or_exit_code",
+    "write_report",
+]
 
 
 class OneLineParser(argparse.ArgumentParser):
@@ -40,3 +47,24 @@ def write_report(path: str | None, report: dict) -> str:
         with open(path, "w") as f:
             f.write(text + "\n")
     return text
+
+
+def report_or_exit_code(
+    prog: str,
+    work: Callable[[], dict],
+    json_path: str | None,
+    summary: Callable[[dict], str] | None = None,
+) -> int:
+    """Run ``work`` (which validates its input and returns a report). Bad input
+    (``MagwarpError`` or ``ValueError``): the one-line error, exit code 2. Otherwise the
+    report is written to ``json_path`` when given, ``summary(report)`` is printed (the JSON
+    text when there is no summary) and the exit code is 0."""
+    from magwarp.errors import MagwarpError
+
+    try:
+        report = work()
+    except (MagwarpError, ValueError) as e:
+        return error_exit_code(prog, e)
+    text = write_report(json_path, report)
+    print(summary(report) if summary is not None else text)
+    return 0

@@ -81,22 +81,19 @@ def main(argv: list[str] | None = None) -> int:
     a = scripting.parse_or_exit_code(ap, argv)
     if isinstance(a, int):
         return a
-    from magwarp.errors import MagwarpError
 
-    try:
+    def work() -> dict:
         if (a.worlds < 1 or a.steps < 1 or not 0.0 <= a.p_attach <= 1.0 or a.ridge < 0.0
                 or not 0.0 <= a.forced_release <= 1.0):  # fmt: skip
-            raise MagwarpError("--worlds and --steps >= 1, --p-attach and --forced-release in "
-                               "[0, 1], --ridge >= 0")  # fmt: skip
-        report = refit(Path(a.policy), Path(a.out), a.worlds, a.steps, a.p_attach, a.ridge,
-                       a.seed, a.forced_release)  # fmt: skip
-    except (MagwarpError, ValueError) as e:
-        return scripting.error_exit_code(ap.prog, e)
-    scripting.write_report(a.json, report)
-    print(f"wrote {a.out}: swing windows commanded off {report['swing_off_before']:.1%} -> "
-          f"{report['swing_off_after']:.1%}, accuracy {report['accuracy_before']:.1%} -> "
-          f"{report['accuracy_after']:.1%} ({report['samples']} samples, {report['wall_s']:.0f} s)")
-    return 0
+            raise ValueError("--worlds and --steps >= 1, --p-attach and --forced-release in "
+                             "[0, 1], --ridge >= 0")  # fmt: skip
+        return refit(Path(a.policy), Path(a.out), a.worlds, a.steps, a.p_attach, a.ridge,
+                     a.seed, a.forced_release)  # fmt: skip
+
+    return scripting.report_or_exit_code(ap.prog, work, a.json, lambda r: (
+        f"wrote {a.out}: swing windows commanded off {r['swing_off_before']:.1%} -> "
+        f"{r['swing_off_after']:.1%}, accuracy {r['accuracy_before']:.1%} -> "
+        f"{r['accuracy_after']:.1%} ({r['samples']} samples, {r['wall_s']:.0f} s)"))  # fmt: skip
 
 
 if __name__ == "__main__":

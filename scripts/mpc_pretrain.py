@@ -119,21 +119,20 @@ def main(argv: list[str] | None = None) -> int:
     a = scripting.parse_or_exit_code(ap, argv)
     if isinstance(a, int):
         return a
-    from magwarp.errors import MagwarpError
 
-    try:
+    def work() -> dict:
         if a.worlds < 1 or not 0.0 <= a.p_attach <= 1.0:
-            raise MagwarpError("--worlds >= 1 and --p-attach in [0, 1]")
+            raise ValueError("--worlds >= 1 and --p-attach in [0, 1]")
         if a.iteration is not None and a.iteration < 0:
-            raise MagwarpError(f"--iteration must be >= 0, got {a.iteration}")
-        report = pretrain(Path(a.src), Path(a.out), a.worlds, a.rounds, a.steps, a.epochs,
-                          a.p_attach, a.iteration, a.seed, a.expert_share,
-                          a.share_decay)  # fmt: skip
-    except (MagwarpError, ValueError) as e:
-        return scripting.error_exit_code(ap.prog, e)
-    scripting.write_report(a.json, report)
-    print(f"wrote {a.out} ({report['wall_s']:.0f} s)")
-    return 0
+            raise ValueError(f"--iteration must be >= 0, got {a.iteration}")
+        return pretrain(Path(a.src), Path(a.out), a.worlds, a.rounds, a.steps, a.epochs,
+                        a.p_attach, a.iteration, a.seed, a.expert_share,
+                        a.share_decay)  # fmt: skip
+
+    def summary(report: dict) -> str:
+        return f"wrote {a.out} ({report['wall_s']:.0f} s)"
+
+    return scripting.report_or_exit_code(ap.prog, work, a.json, summary)
 
 
 if __name__ == "__main__":

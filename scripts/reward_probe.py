@@ -190,22 +190,19 @@ def main(argv: list[str] | None = None) -> int:
     a = scripting.parse_or_exit_code(ap, argv)
     if isinstance(a, int):
         return a
-    from magwarp.errors import MagwarpError
 
-    try:
+    def work() -> dict:
         if a.worlds < 1 or a.seconds <= 0 or not 0.0 <= a.p_attach <= 1.0:
-            raise MagwarpError("--worlds >= 1, --seconds > 0 and --p-attach in [0, 1]")
+            raise ValueError("--worlds >= 1, --seconds > 0 and --p-attach in [0, 1]")
         if a.iteration is not None and a.iteration < 0:
-            raise MagwarpError(f"--iteration must be >= 0, got {a.iteration}")
+            raise ValueError(f"--iteration must be >= 0, got {a.iteration}")
         if not a.action_noise >= 0.0:
-            raise MagwarpError(f"--action-noise must be >= 0, got {a.action_noise}")
-        out = probe(a.controller, a.policy, a.iteration, a.worlds, a.seconds, a.p_attach,
-                    a.gravity_feedforward, a.contact, a.action_noise,
-                    tuple(a.overrides))  # fmt: skip
-    except (MagwarpError, ValueError) as e:
-        return scripting.error_exit_code(ap.prog, e)
-    print(scripting.write_report(a.json, out))
-    return 0
+            raise ValueError(f"--action-noise must be >= 0, got {a.action_noise}")
+        return probe(a.controller, a.policy, a.iteration, a.worlds, a.seconds, a.p_attach,
+                     a.gravity_feedforward, a.contact, a.action_noise,
+                     tuple(a.overrides))  # fmt: skip
+
+    return scripting.report_or_exit_code(ap.prog, work, a.json)
 
 
 if __name__ == "__main__":

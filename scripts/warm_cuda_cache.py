@@ -115,22 +115,19 @@ def main(argv: list[str] | None = None) -> int:
     a = scripting.parse_or_exit_code(ap, argv)
     if isinstance(a, int):
         return a
-    from magwarp.errors import MagwarpError
-
     archs = tuple(a.arch or (90,))
-    try:
+
+    def work() -> dict:
         if a.worlds < 1 or any(x < 50 for x in archs):
-            raise MagwarpError("--worlds >= 1 and --arch a compute capability x10 (e.g. 90)")
+            raise ValueError("--worlds >= 1 and --arch a compute capability x10 (e.g. 90)")
         if not Path(a.out).parent.is_dir():
-            raise MagwarpError(f"--out {a.out}: its folder does not exist")
-        report = warm(Path(a.policy), Path(a.out), archs, a.worlds, tuple(a.overrides))
-    except (MagwarpError, ValueError) as e:
-        return scripting.error_exit_code(ap.prog, e)
-    scripting.write_report(a.json, report)
-    print(f"wrote {a.out}: {report['modules']} modules, {report['artifacts']} artifacts for "
-          f"sm{'/'.join(map(str, archs))}, {report['bytes'] / 2**20:.1f} MiB "
-          f"(load {report['load_s']:.0f} s, compile {report['compile_s']:.0f} s)")
-    return 0
+            raise ValueError(f"--out {a.out}: its folder does not exist")
+        return warm(Path(a.policy), Path(a.out), archs, a.worlds, tuple(a.overrides))
+
+    return scripting.report_or_exit_code(ap.prog, work, a.json, lambda r: (
+        f"wrote {a.out}: {r['modules']} modules, {r['artifacts']} artifacts for "
+        f"sm{'/'.join(map(str, archs))}, {r['bytes'] / 2**20:.1f} MiB "
+        f"(load {r['load_s']:.0f} s, compile {r['compile_s']:.0f} s)"))  # fmt: skip
 
 
 if __name__ == "__main__":
