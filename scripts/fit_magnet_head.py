@@ -30,13 +30,11 @@ def refit(src: Path, out: Path, worlds: int, steps: int, p_attach: float, ridge:
     from magwarp.config import ExplorationSettings
     from magwarp.env import ClimbEnv
     from magwarp.evaluation.runner import PolicyController, check_device
+    from magwarp.export import resolve_policy
     from magwarp.rl.checkpoint import save_checkpoint_data
     from magwarp.rl.magnet_head import collect_magnet_samples, fit_magnet_head
 
-    if str(src) == "pretrained":
-        from magwarp.pretrained import pretrained_checkpoint
-
-        src = pretrained_checkpoint()
+    src = resolve_policy(str(src))
     if out.resolve() == src.resolve():
         raise ValueError("--out must differ from --policy (the source checkpoint is kept)")
     check_device("cpu")

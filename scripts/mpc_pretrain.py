@@ -33,14 +33,12 @@ def pretrain(src: Path, out: Path, worlds: int, rounds: int, steps: int, epochs:
     from magwarp.control.mpc import MPCController
     from magwarp.env import ClimbEnv
     from magwarp.evaluation.runner import PolicyController, check_device
+    from magwarp.export import resolve_policy
     from magwarp.rl.checkpoint import save_checkpoint_data
     from magwarp.rl.imitation import ImitationSettings, dagger
     from magwarp.train import config_from_json, config_json
 
-    if str(src) == "pretrained":
-        from magwarp.pretrained import pretrained_checkpoint
-
-        src = pretrained_checkpoint()
+    src = resolve_policy(str(src))
     if out.resolve() == src.resolve():
         raise ValueError("--out must differ from --from (the source checkpoint is kept)")
     settings = ImitationSettings(rounds=rounds, steps_per_round=steps, epochs=epochs,

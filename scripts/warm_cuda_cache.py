@@ -71,10 +71,9 @@ def pack_cuda_artifacts(cache: Path, out: Path) -> int:
 
 def warm(src: Path, out: Path, archs: tuple[int, ...], worlds: int,
          overrides: tuple[str, ...]) -> dict:  # fmt: skip
-    if str(src) == "pretrained":
-        from magwarp.pretrained import pretrained_checkpoint
+    from magwarp.export import resolve_policy
 
-        src = pretrained_checkpoint()
+    src = resolve_policy(str(src))
     if not src.is_file():
         raise ValueError(f"--policy {src}: no such checkpoint")
     with tempfile.TemporaryDirectory(prefix="magwarp-aot-") as tmp:
