@@ -1,4 +1,4 @@
-"""Forced magnet release: the gait clock switches a leg's EPM off in its swing window.
+"""Magnet-command training aids: forced release in swing windows, and a held target.
 
 A training aid (``env.exploration.forced_release``; ``magwarp eval`` never uses it). In the
 worlds it marks, the magnet command that reaches the adhesion model is 0 while the leg is in
@@ -6,7 +6,12 @@ its clock swing window and the policy's own command otherwise, so PPO meets the 
 stance that its exploration noise alone never reaches on the wall (docs/results.md). The
 reward still judges the policy's command.
 
-Twin: ``magwarp.kernels.reference.magnets.forced_release_ref``.
+``hold_for_support`` edits the learner's magnet target (``env.observations.
+magnet_target_hold``): a swing leg's target stays ON while fewer than ``min_support`` of
+the other legs are attached, so a failed draw makes the gait wait instead of leaving the
+robot on two feet.
+
+Twins: ``magwarp.kernels.reference.magnets.forced_release_ref`` and ``hold_for_support_ref``.
 """
 
 from __future__ import annotations
@@ -16,7 +21,7 @@ import warp as wp
 from .observations import _in_swing_window, _leg_phase
 from .reference.observations import GAIT_PERIOD
 
-__all__ = ["forced_release"]
+__all__ = ["forced_release", "hold_for_support"]
 
 
 @wp.kernel
@@ -66,4 +71,47 @@ def forced_release(
         inputs=[magnet, ep_time, float(lead), command, forced, float(period)],
         outputs=[magnet_applied],
         device=magnet.device,
+    )
+
+
+@wp.kernel
+def _hold_for_support_kernel(
+    target: wp.array2d[wp.float32],
+    support: wp.array2d[wp.int32],
+    min_support: int,
+    held: wp.array2d[wp.float32],
+):
+    w, leg = wp.tid()
+    t = target[w, leg]
+    if t < 0.5:
+        n = wp.int32(0)
+        for j in range(4):
+            if j != leg and support[w, j] != 0:
+                n += 1
+        if n < min_support:
+            t = 1.0
+    held[w, leg] = t
+
+
+def hold_for_support(
+    target: wp.array,
+    support: wp.array,
+    held: wp.array,
+    min_support: int = 3,
+) -> None:
+    """A magnet target whose OFF entries turn ON while the other legs give too little support.
+
+    Args:
+        target: (W, 4) float32 magnet target (RR, FR, RL, FL): 1 = ON, 0 = OFF (swing).
+        support: (W, 4) int32, non-zero = that leg's foot is attached.
+        held: (W, 4) float32 output; may be ``target`` itself (each entry reads only its own
+            target and the support row).
+        min_support: how many of the other three legs must be attached for an OFF to stand.
+    """
+    wp.launch(
+        _hold_for_support_kernel,
+        dim=target.shape,
+        inputs=[target, support, int(min_support)],
+        outputs=[held],
+        device=target.device,
     )

@@ -134,6 +134,11 @@ class ObservationSettings:
     """Append the all-attached timer / 5 s (the stuck rule's clock) to the critic's
     privileged state (31 entries instead of 30), so the value sees a stuck termination
     coming. A checkpoint trained without it resumes with zero critic weights for it."""
+    magnet_target_hold: bool = False
+    """The learner's magnet target (what ``ppo.magnet_loss=regression`` fits) keeps a swing
+    leg ON while any other leg is unattached (a failed draw, a foot not yet down), so the
+    gait waits for three-leg support instead of leaving the robot on two feet. Off: the
+    clock's stance indicator alone. Forced releases and the evaluation do not use it."""
 
 
 @dataclass(frozen=True)

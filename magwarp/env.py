@@ -134,6 +134,7 @@ class StepBuffers:
         self.magnet = z((W, 4))
         self.magnet_applied = z((W, 4))  # after env.exploration.forced_release
         self.magnet_target = z((W, 4))  # the clock's stance indicator for the next step
+        self.support = z((W, 4), wp.int32)  # attached, as the privileged state reports it
         self.target, self.target_prev, self.target_applied = z((W, 12)), z((W, 12)), z((W, 12))
         self.target_hist = z((W, 2, 12))
         self.q_hist = z((W, layout.history, 12))
@@ -199,7 +200,9 @@ class ClimbEnv:
     Torch views (shared memory): ``obs`` (W, P) proprioceptive observation,
     ``privileged`` (W, privileged_size), ``estimator_target`` (W, 11), ``magnet_target``
     (W, 4) the gait clock's stance indicator for the next action (0 in the leg's swing
-    window at the step's end time, 1 elsewhere and when standing), ``reward`` (W,),
+    window at the step's end time, 1 elsewhere and when standing; with
+    ``env.observations.magnet_target_hold`` also 1 in a swing window while another leg is
+    unattached), ``reward`` (W,),
     ``terms`` (W, 16) reward terms in ``REWARD_TERMS`` order, ``done``, ``time_out``,
     ``fell``, ``stuck`` (W,) int32, ``actions`` (W, 16) input buffer.
     """
@@ -663,6 +666,8 @@ class ClimbEnv:
         # in the swing window the next step's R_am judges, 1 elsewhere
         kmag.forced_release(self._magnet_on, b.ep_time, self.control_dt, b.command,
                             self._every_world, b.magnet_target)  # fmt: skip
+        if self.cfg.observations.magnet_target_hold:
+            kmag.hold_for_support(b.magnet_target, b.support, b.magnet_target)
 
     def _privileged(self) -> None:
         b, m = self.buf, self.buf.meas
@@ -675,7 +680,7 @@ class ClimbEnv:
                     b.friction, b.kp, b.kd, b.ankle_kp, b.ankle_kd, m["gravity_b"],
                     b.all_attached_time, float(self.termination_params.stuck_time),
                     int(self.cfg.observations.critic_stuck_clock)],
-            outputs=[b.privileged, b.estimator_target],
+            outputs=[b.privileged, b.estimator_target, b.support],
         )  # fmt: skip
 
 
@@ -811,6 +816,7 @@ def _assemble_privileged(
     stuck_clock: int,
     priv: wp.array2d[wp.float32],
     est: wp.array2d[wp.float32],
+    support: wp.array2d[wp.int32],
 ):
     w = wp.tid()
     v = lin_vel_h[w]
@@ -834,6 +840,7 @@ def _assemble_privileged(
         priv[w, 6 + j] = foot_z[w, j]
         priv[w, 10 + j] = c
         priv[w, 14 + j] = att
+        support[w, j] = int(att)
         priv[w, 18 + j] = f
         est[w, 3 + j] = foot_z[w, j]
         est[w, 7 + j] = c

@@ -312,6 +312,38 @@ def test_magnet_target_is_what_the_next_step_lets_an_on_command_through():
     assert seen_swing and seen_reset
 
 
+def test_held_magnet_target_waits_for_support_and_is_the_clock_when_every_foot_holds():
+    """``env.observations.magnet_target_hold``: with every draw failed (p_attach 0) no leg
+    has support, so the held target is ON everywhere; with every draw successful it is the
+    clock's target; in between it is the twin of the privileged state's attachment."""
+    from magwarp.kernels.reference.magnets import hold_for_support_ref
+
+    from magwarp.config import ObservationSettings
+    from magwarp.rl.magnet_head import clock_magnet_target
+
+    obs = ObservationSettings(magnet_target_hold=True)
+    walk = CommandSettings(standing_fraction=0.0)
+    for p_attach in (0.0, 1.0, 0.6):
+        env = make_env(16, theta_deg=90.0, p_attach=p_attach, commands=walk, observations=obs)
+        env.reset()
+        on = hold_actions(env, 1.0)
+        seen_hold = False
+        for _ in range(round(0.5 / env.control_dt)):
+            t_next = env.buf.ep_time.numpy() + np.float32(env.control_dt)
+            clock = clock_magnet_target(t_next, env.buf.command.numpy())
+            target = env.magnet_target.clone().numpy()
+            attached = env.privileged[:, 14:18].numpy()
+            np.testing.assert_array_equal(env.buf.support.numpy(), attached)
+            np.testing.assert_array_equal(target, hold_for_support_ref(clock, attached))
+            if p_attach == 0.0:
+                assert (target == 1.0).all()
+            if p_attach == 1.0 and not env.done.numpy().any():
+                np.testing.assert_array_equal(target, clock)
+            seen_hold |= bool(((clock == 0.0) & (target == 1.0)).any())
+            env.step(on)
+        assert seen_hold == (p_attach < 1.0)
+
+
 def test_evaluation_never_forces_a_release():
     from magwarp.config import ExplorationSettings
     from magwarp.errors import ConfigError

@@ -5,8 +5,12 @@ from __future__ import annotations
 import numpy as np
 import pytest
 import warp as wp
-from magwarp.kernels.magnets import forced_release
-from magwarp.kernels.reference.magnets import clock_swing_f32, forced_release_ref
+from magwarp.kernels.magnets import forced_release, hold_for_support
+from magwarp.kernels.reference.magnets import (
+    clock_swing_f32,
+    forced_release_ref,
+    hold_for_support_ref,
+)
 from magwarp.kernels.reference.observations import GAIT_PERIOD, gait_phase, in_swing
 
 wp.config.quiet = True
@@ -57,3 +61,33 @@ def test_clock_swing_f32_is_the_clocks_swing_window():
     # exactly one leg swings at a time; FL first (0 - 0.3 s)
     assert (clock_swing_f32(t).sum(axis=1) == 1).all()
     assert clock_swing_f32(np.array([0.1])).tolist() == [[False, False, False, True]]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("min_support", [3, 2])
+def test_hold_for_support_matches_its_twin_on_random_inputs(seed, min_support):
+    rng = np.random.default_rng(seed)
+    W = 300
+    target = (rng.random((W, 4)) < 0.75).astype(np.float32)
+    support = (rng.random((W, 4)) < 0.8).astype(np.int32) * rng.integers(1, 3, (W, 4))
+    want = hold_for_support_ref(target, support, min_support)
+    tw = wp.array(target, dtype=wp.float32, device="cpu")
+    out = wp.zeros((W, 4), dtype=wp.float32, device="cpu")
+    hold_for_support(tw, wp.array(support, dtype=wp.int32, device="cpu"), out, min_support)
+    np.testing.assert_array_equal(out.numpy(), want)
+    # in place gives the same
+    hold_for_support(tw, wp.array(support, dtype=wp.int32, device="cpu"), tw, min_support)
+    np.testing.assert_array_equal(tw.numpy(), want)
+    # the twin's meaning: ON stays ON; an OFF turns ON iff fewer than min_support others hold
+    others = (support != 0).sum(1, keepdims=True) - (support != 0)
+    flipped = (target == 0.0) & (want == 1.0)
+    np.testing.assert_array_equal(flipped, (target == 0.0) & (others < min_support))
+    np.testing.assert_array_equal(want[target == 1.0], 1.0)
+    assert flipped.any() and ((target == 0.0) & (want == 0.0)).any()
+
+
+def test_hold_for_support_keeps_the_swing_leg_on_when_a_stance_foot_failed():
+    target = np.array([[1, 1, 1, 0]] * 3, dtype=np.float32)  # FL swings
+    support = np.array([[1, 1, 1, 0], [1, 0, 1, 1], [1, 1, 1, 1]], dtype=np.int32)
+    want = hold_for_support_ref(target, support)
+    assert want.tolist() == [[1, 1, 1, 0], [1, 1, 1, 1], [1, 1, 1, 0]]

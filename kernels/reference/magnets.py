@@ -1,4 +1,4 @@
-"""NumPy twin of :mod:`magwarp.kernels.magnets` (forced magnet release in swing windows)."""
+"""NumPy twin of :mod:`magwarp.kernels.magnets` (forced release, held target)."""
 
 from __future__ import annotations
 
@@ -36,3 +36,13 @@ def forced_release_ref(
     standing = np.all(np.asarray(command) == 0.0, axis=1)
     off = swing & (np.asarray(forced) != 0)[:, None] & ~standing[:, None]
     return np.where(off, 0.0, magnet).astype(np.float32)
+
+
+def hold_for_support_ref(
+    target: np.ndarray, support: np.ndarray, min_support: int = 3
+) -> np.ndarray:
+    """Twin of :func:`magwarp.kernels.magnets.hold_for_support`: (W, 4) held target."""
+    target = np.asarray(target, dtype=np.float32)
+    attached = (np.asarray(support) != 0).astype(np.int64)
+    others = attached.sum(axis=1, keepdims=True) - attached
+    return np.where((target < 0.5) & (others < min_support), 1.0, target).astype(np.float32)
