@@ -128,6 +128,7 @@ class StepBuffers:
         W = num_worlds
         z = lambda shape, dt=wp.float32: wp.zeros(shape, dtype=dt, device=device)  # noqa: E731
         self.actions = z((W, NUM_ACTIONS))
+        self.actions_settled = z((W, NUM_ACTIONS))  # with env.sim.settle_steps
         self.contact_prob = z((W, 4))
         self.feedforward = z((W, 12))
         self.act, self.act_prev, self.act_prev2 = z((W, 12)), z((W, 12)), z((W, 12))
@@ -567,8 +568,16 @@ class ClimbEnv:
 
     def _step_body(self, use_geometric: int, use_ff: int) -> None:
         b, _rl, sim = self.buf, self.rl, self.cfg.sim
+        actions = b.actions
+        if sim.settle_steps > 0:
+            # half a step of margin: ep_time counts whole control steps in float32
+            settle = (sim.settle_steps - 0.5) * self.control_dt
+            wp.copy(b.actions_settled, b.actions)  # the caller's actions stay as sampled
+            wp.launch(_hold_nominal_pose, dim=(self.num_worlds, 12), inputs=[b.ep_time, settle],
+                      outputs=[b.actions_settled])  # fmt: skip
+            actions = b.actions_settled
         kst.process_actions(
-            b.actions, self._nominal_q, sim.action_scale, sim.action_clip, b.act, b.act_prev,
+            actions, self._nominal_q, sim.action_scale, sim.action_clip, b.act, b.act_prev,
             b.act_prev2, b.magnet, b.target, b.target_prev, b.target_hist,
         )  # fmt: skip
         magnet = b.magnet  # the command the adhesion model and the feed-forward receive
@@ -791,6 +800,15 @@ def _write_model_params(
         joint_damping[ankle_dof[w, k]] = ankle_kd[w]
     for j in range(foot_shape.shape[1]):
         shape_mu[foot_shape[w, j]] = friction[w]
+
+
+@wp.kernel
+def _hold_nominal_pose(
+    ep_time: wp.array[wp.float32], settle_time: float, actions: wp.array2d[wp.float32]
+):
+    w, j = wp.tid()
+    if ep_time[w] < settle_time:
+        actions[w, j] = 0.0
 
 
 @wp.kernel

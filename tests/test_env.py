@@ -12,6 +12,7 @@ from magwarp.kernels.reference.observations import observation_layout
 
 from magwarp.config import CommandSettings, EnvConfig, RandomizationSettings, SimConfig
 from magwarp.env import ClimbEnv
+from magwarp.errors import ConfigError
 
 HOLD_S = 3.0
 
@@ -342,6 +343,37 @@ def test_held_magnet_target_waits_for_support_and_is_the_clock_when_every_foot_h
             seen_hold |= bool(((clock == 0.0) & (target == 1.0)).any())
             env.step(on)
         assert seen_hold == (p_attach < 1.0)
+
+
+def test_settle_steps_hold_the_nominal_pose_at_an_episode_start_and_pass_the_magnets():
+    """``env.sim.settle_steps``: the first control step of every episode drives the PD
+    targets to the nominal pose whatever the joint actions; later steps follow them, the
+    magnet commands always pass, and the caller's action tensor is left as given."""
+    env = make_env(3, theta_deg=0.0, sim=dataclasses.replace(SimConfig(), settle_steps=1,
+                                                            episode_length_s=0.1))
+    env.reset()
+    nominal = env._nominal_q.numpy()
+    a = torch.full((env.num_worlds, 16), 0.3)
+    a[:, 12:] = torch.tensor([1.0, 0.0, 1.0, 0.25])
+    starts = 0
+    for _ in range(12):
+        first = env.buf.ep_time.numpy() < 0.5 * env.control_dt
+        env.step(a)
+        target = env.buf.target.numpy()
+        assert (a[:, :12] == 0.3).all()  # the caller's actions, untouched
+        np.testing.assert_allclose(env.buf.magnet.numpy(), np.tile([1.0, 0.0, 1.0, 0.25], (3, 1)))
+        done = env.done.numpy()
+        for w in range(env.num_worlds):
+            if done[w]:
+                continue  # the reset put the targets back to the nominal pose
+            if first[w]:
+                np.testing.assert_allclose(target[w], nominal, atol=1e-6)
+            else:
+                np.testing.assert_allclose(target[w], nominal + 0.15, atol=1e-6)
+        starts += int(first.sum())
+    assert starts >= 2 * env.num_worlds  # the first episode and the one after a time-out
+    with pytest.raises(ConfigError, match="settle_steps"):
+        SimConfig(settle_steps=-1)
 
 
 def test_evaluation_never_forces_a_release():
