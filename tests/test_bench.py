@@ -113,7 +113,15 @@ def test_bench_with_trained_policy_runs_it_in_its_training_env(tmp_path, capsys,
         assert 1 <= r["solver_iterations"][k] <= r["solver_iterations_max"][k] <= 7
     ctl = seen["ctl"]
     assert ctl.policy is not None  # bound to the benchmarked env
-    assert ctl.policy.actor_critic.magnet_max_std == ctl.ppo.magnet_max_std == 0.1
+    from magwarp.pretrained import pretrained_checkpoint
+    from magwarp.rl import load_checkpoint
+    from magwarp.rl.ppo import PPOConfig
+
+    ckpt = load_checkpoint(pretrained_checkpoint(), map_location="cpu")
+    saved = json.loads(ckpt["extra"]["config"])
+    cap = saved["config"]["ppo"]["magnet_max_std"]  # the checkpoint's, not PPOConfig's default
+    assert cap is not None and cap != PPOConfig().magnet_max_std
+    assert ctl.policy.actor_critic.magnet_max_std == ctl.ppo.magnet_max_std == cap
 
 
 @pytest.mark.parametrize(
