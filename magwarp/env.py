@@ -572,8 +572,9 @@ class ClimbEnv:
         if sim.settle_steps > 0:
             # half a step of margin: ep_time counts whole control steps in float32
             settle = (sim.settle_steps - 0.5) * self.control_dt
-            wp.copy(b.actions_settled, b.actions)  # the caller's actions stay as sampled
-            wp.launch(_hold_nominal_pose, dim=(self.num_worlds, 12), inputs=[b.ep_time, settle],
+            # into a second buffer: the caller's actions stay as sampled
+            wp.launch(_settled_actions, dim=(self.num_worlds, NUM_ACTIONS),
+                      inputs=[b.actions, b.ep_time, settle],
                       outputs=[b.actions_settled])  # fmt: skip
             actions = b.actions_settled
         kst.process_actions(
@@ -803,12 +804,17 @@ def _write_model_params(
 
 
 @wp.kernel
-def _hold_nominal_pose(
-    ep_time: wp.array[wp.float32], settle_time: float, actions: wp.array2d[wp.float32]
+def _settled_actions(
+    actions: wp.array2d[wp.float32],
+    ep_time: wp.array[wp.float32],
+    settle_time: float,
+    settled: wp.array2d[wp.float32],
 ):
     w, j = wp.tid()
-    if ep_time[w] < settle_time:
-        actions[w, j] = 0.0
+    a = actions[w, j]
+    if j < 12 and ep_time[w] < settle_time:
+        a = 0.0  # the joint action of the nominal pose; the magnet commands pass
+    settled[w, j] = a
 
 
 @wp.kernel
