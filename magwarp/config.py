@@ -62,11 +62,13 @@ class SimConfig:
     equilibrium, added to the PD torque (kernels.feedforward; a controller's own
     feed-forward, e.g. the MPC's, replaces it). Off: the paper's action space, PD targets
     only."""
-    settle_steps: int = 0
+    settle_steps: int = 1
     """Control steps at an episode's start whose joint actions are replaced by 0 (the
     nominal pose) before they reach the PD targets; the magnet commands pass. The placed
-    robot then settles on its feet before the policy moves a joint (0: the policy acts
-    from the first step; docs/results.md, "Waiting for support")."""
+    robot settles on its feet, and the reset's magnet draws on its pads, before the policy
+    moves a joint: a policy's first action, computed from an observation without history,
+    otherwise tips a front foot on its passive ankle (0: the policy acts from the first
+    step; docs/results.md, "Waiting for support")."""
 
     def __post_init__(self) -> None:
         if self.settle_steps < 0:

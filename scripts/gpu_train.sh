@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One bounded training call on a lent CUDA host (after the .gpuwheels chunks are installed).
 #   NAME=full ITERS=N [PRESET=gpu] [EXTRA="--no-probabilistic ..."] [TRAIN_TIMEOUT=s] \
+#     [TRAIN_CMD="scripts/train_probe.py"] \
 #     [KEEP="iter_000450.pt ..."] [EVAL_EPISODES=100] [EVAL_EXTRA="--set ..."] \
 #     bash scripts/gpu_train.sh
 # Resumes from $CACHE/run_$NAME.tgz when it is carried (the run folder of the previous
@@ -29,8 +30,13 @@ if [ -f "$CACHE/run_$NAME.tgz" ]; then
   args=(--resume "$RUN/checkpoints/last.pt" --iterations "${ITERS:-20}" --out "$RUN")
 fi
 # shellcheck disable=SC2086
-timeout -s INT -k 40 "${TRAIN_TIMEOUT:-420}" python -m magwarp.cli train "${args[@]}" ${EXTRA:-} 2>&1 \
-  | grep -v "$NOISE" | tail -60 > "$OUT/train_$NAME.log"
+timeout -s INT -k 40 "${TRAIN_TIMEOUT:-420}" python ${TRAIN_CMD:--m magwarp.cli train} "${args[@]}" \
+  ${EXTRA:-} > /tmp/train_raw.log 2>&1
+grep -v "$NOISE" /tmp/train_raw.log | tail -150 > "$OUT/train_$NAME.log"
+# how much the filter hid (a flood of solver warnings slows a call down)
+{ echo "filtered lines: $(grep -c "$NOISE" /tmp/train_raw.log)"
+  grep "$NOISE" /tmp/train_raw.log | cut -c1-160 | sort | uniq -c | sort -rn | head -5; } \
+  >> "$OUT/train_$NAME.log"
 tail -5 "$OUT/train_$NAME.log"
 files=$(cd /tmp && find "run_$NAME" -type f ! -name 'iter_*.pt' ! -name 'events.out.*')
 for k in ${KEEP:-}; do [ -f "$RUN/checkpoints/$k" ] && files="$files run_$NAME/checkpoints/$k"; done

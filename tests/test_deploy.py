@@ -100,10 +100,15 @@ def test_runtime_runs_without_warp_or_torch_and_computes_the_policy(model, tmp_p
     # the ONNX actions are the torch policy's for the runtime's observations
     want = torch_outputs(model["ckpt"], here["obs"].reshape(-1, here["obs"].shape[-1]))
     assert np.abs(here["actions"].reshape(-1, 16) - want["actions"]).max() <= TOL
-    # joint targets = nominal + 0.5 clip(a, +-4)
+    # joint targets = nominal + 0.5 clip(a, +-4), except on an episode's settle step
+    # (the first step of both robots, robot 0's step after its reset at k = 5): nominal
     rt = ClimbRuntime(model["onnx"], 2)
+    assert rt.info.settle_steps == 1
     expect = rt.info.nominal_q + 0.5 * np.clip(here["actions"][..., :12], -4, 4)
+    expect[0, :] = rt.info.nominal_q
+    expect[5, 0] = rt.info.nominal_q
     assert np.allclose(here["targets"], expect, atol=1e-6)
+    assert not np.allclose(here["targets"][0], here["targets"][1], atol=1e-3)
 
 
 def test_runtime_observation_state_filter_history_clock_and_targets(model):

@@ -13,7 +13,9 @@ feeds the policy (``magwarp.env.ClimbEnv._observe``, docs/observations.md):
    (``obs_f = (1 - alpha) obs_f_old + alpha obs``, alpha from the model, 0.35) and kept in
    float32 as the env keeps it; the histories then take the current q, qd;
 3. the ONNX graph maps it to ``actions`` (12 joint actions, 4 magnet commands) and the
-   estimator outputs; joint targets = nominal + action_scale * clip(a, +-action_clip);
+   estimator outputs; joint targets = nominal + action_scale * clip(a, +-action_clip),
+   except in an episode's first ``settle_steps`` control steps, where they are the
+   nominal pose (the env's ``sim.settle_steps``);
 4. the EPM rule (:mod:`magwarp.deploy.epm`, ``sim`` or ``hardware``) turns the magnet
    commands and contact probabilities into the commanded magnet state and on/off pulses;
 5. the clock advances by the control period (float32 sum, as the env's episode time).
@@ -63,6 +65,10 @@ class PolicyInfo:
     """Trained with the env's static gravity compensation (docs/env.md): the robot's own
     runtime must add those joint torques; this runtime computes targets and magnets only.
     Exports made before the flag existed read False."""
+    settle_steps: int = 0
+    """Control steps at an episode's start whose joint targets are the nominal pose
+    whatever the policy's joint actions (the env's ``sim.settle_steps``); the magnet
+    commands pass. Exports made before the field existed read 0."""
 
     @classmethod
     def from_metadata(cls, meta: dict[str, str], source: str = "model") -> PolicyInfo:
@@ -84,6 +90,7 @@ class PolicyInfo:
                 contact_threshold=float(meta["contact_threshold"]),
                 metadata=dict(meta),
                 gravity_feedforward=meta.get("gravity_feedforward", "False") == "True",
+                settle_steps=int(meta.get("settle_steps", "0")),
             )
         except (KeyError, ValueError, TypeError) as e:
             raise DeployError(f"{source}: export metadata is incomplete ({e})") from None
@@ -253,6 +260,9 @@ class ClimbRuntime:
         out = self.policy(obs)
         actions = out["actions"]
         clipped = np.clip(actions[:, :12], -info.action_clip, info.action_clip)
+        # the env's test, half a step of margin on its float32 clock
+        settling = self.time < np.float32((info.settle_steps - 0.5) * self.control_dt)
+        clipped = np.where(settling[:, None], np.float32(0.0), clipped)
         targets = (info.nominal_q + np.float32(info.action_scale) * clipped).astype(np.float32)
         self.target_hist[:, 1] = self.target_hist[:, 0]
         self.target_hist[:, 0] = targets
