@@ -136,6 +136,10 @@ def test_onnx_graph_opset_and_metadata(exported):
     assert PolicyInfo.from_metadata({**meta, "gravity_feedforward": "True"}).gravity_feedforward
     old = {k: v for k, v in meta.items() if k != "gravity_feedforward"}  # an older export
     assert PolicyInfo.from_metadata(old).gravity_feedforward is False
+    assert meta["settle_steps"] == "1"  # the env's default: the first step holds the pose
+    assert PolicyInfo.from_metadata(meta).settle_steps == 1
+    old = {k: v for k, v in meta.items() if k != "settle_steps"}  # an export before the key
+    assert PolicyInfo.from_metadata(old).settle_steps == 0
     assert math.isclose(float(meta["control_rate_hz"]), 50.0)
     assert math.isclose(float(meta["control_dt"]), 0.02)
     assert meta["config_hash"] == "0123456789abcdef"
