@@ -67,6 +67,13 @@ def test_hold_on_the_wall_keeps_every_episode_at_p1_and_loses_every_one_at_p0(ho
     # T_hor - dT < 0: no failure is counted at 2.4 or 3.6 s
     assert lost["recovery_rate"]["2.4"]["mean"] is None
     assert lost["recovery_rate"]["3.6"]["n"] == 0
+    # the diagnostics: every placement draw failed at p 0, none at p 1; the hold stands
+    # still on the wall under its standing command (no gain) and falls off at p 0
+    assert kept["placement_failures"]["0"] == {"episodes": 4, "early_terminated": 0}
+    assert lost["placement_failures"]["4"] == {"episodes": 4, "early_terminated": 4}
+    assert kept["tracking"]["gain"] == {"vx": None, "vy": None, "wz": None}
+    assert kept["tracking"]["speed"]["mean"] < 0.02
+    assert lost["tracking"]["speed"]["mean"] > 0.1
 
 
 def test_json_schema_and_config(hold_run):

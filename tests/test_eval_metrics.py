@@ -10,16 +10,27 @@ import pytest
 
 from magwarp.evaluation.metrics import (
     EpisodeLog,
+    by_placement_failures,
+    episode_mean_velocity,
     episode_retention,
     episode_rmse,
     mean_std,
+    placement_failures,
     recovery_counts,
     recovery_rate,
     retention,
     summarize,
+    tracking,
     velocity_rmse,
 )
-from magwarp.evaluation.report import SchemaError, check_schema, dumps, markdown
+from magwarp.evaluation.report import (
+    DIAGNOSTIC_KEYS,
+    SchemaError,
+    check_schema,
+    diagnostic_lines,
+    dumps,
+    markdown,
+)
 
 H = 10.0
 
@@ -160,6 +171,78 @@ def test_bad_termination_name_is_rejected():
         _log(1.0, "timeout")
 
 
+# --------------------------------------------------------------------------- diagnostics
+
+
+def _moving_log(command, velocities, termination=None, failures=()) -> EpisodeLog:
+    v = np.asarray(velocities, dtype=np.float64).reshape(-1, 3)
+    return EpisodeLog.from_steps(
+        dt=0.02, horizon_s=H, velocity=v, command=command, swing=np.zeros((len(v), 4)),
+        attached=np.ones((len(v), 4)), force_n=np.ones((len(v), 4)), failure_times=failures,
+        termination=termination,
+    )  # fmt: skip
+
+
+def test_tracking_gain_is_the_least_squares_slope_of_mean_velocity_on_command():
+    rng = np.random.default_rng(7)
+    commands = rng.uniform([-0.5, -0.3, -0.5], [0.5, 0.3, 0.5], size=(40, 3))
+    true_gain = np.array([0.8, 0.3, -0.2])
+    logs, means = [], []
+    for c in commands:
+        steps = int(rng.integers(5, 60))
+        v = c * true_gain + rng.normal(0.0, 0.05, size=(steps, 3))
+        logs.append(_moving_log(c, v))
+        means.append(v.mean(axis=0))
+    means = np.asarray(means)
+    np.testing.assert_allclose(episode_mean_velocity(logs[0]), means[0])
+    res = tracking(logs)
+    for j, axis in enumerate(("vx", "vy", "wz")):
+        ref = np.linalg.lstsq(commands[:, j : j + 1], means[:, j], rcond=None)[0][0]
+        assert res["gain"][axis] == pytest.approx(ref, rel=1e-9)
+        assert res["gain"][axis] == pytest.approx(true_gain[j], abs=0.1)
+    assert res["speed"]["mean"] == pytest.approx(np.hypot(means[:, 0], means[:, 1]).mean())
+    cspeed = np.hypot(commands[:, 0], commands[:, 1])
+    assert res["command_speed"]["mean"] == pytest.approx(cspeed.mean())
+
+
+def test_standing_still_has_gain_zero_and_standing_commands_have_none():
+    still = [
+        _moving_log((0.3, -0.2, 0.4), np.zeros((10, 3))),
+        _moving_log((-0.1, 0.1, 0), np.zeros((5, 3))),
+    ]
+    res = tracking(still)
+    assert res["gain"] == {"vx": 0.0, "vy": 0.0, "wz": 0.0}
+    assert res["speed"]["mean"] == 0.0
+    standing = tracking([_moving_log((0, 0, 0), np.full((4, 3), 0.1))])
+    assert standing["gain"] == {"vx": None, "vy": None, "wz": None}
+    # an episode without velocity samples is left out, not counted as standing still
+    assert tracking([_log(0.02, "fell")])["speed"] == {"mean": None, "std": None}
+
+
+def test_placement_failures_group_the_episodes_by_failed_start_draws():
+    logs = [
+        _log(H, None, []),
+        _log(H, None, [0.0, 3.0]),  # one placement failure, one later failure
+        _log(0.6, "fell", [0.0]),
+        _log(0.4, "fell", [0.0, 0.0, 0.0]),
+        _log(2.0, "stuck", [0.02]),  # a failure one step in is not a placement failure
+    ]
+    assert [placement_failures(lg) for lg in logs] == [0, 1, 1, 3, 0]
+    groups = by_placement_failures(logs)
+    assert groups == {
+        "0": {"episodes": 2, "early_terminated": 1},
+        "1": {"episodes": 2, "early_terminated": 1},
+        "2": {"episodes": 0, "early_terminated": 0},
+        "3": {"episodes": 1, "early_terminated": 1},
+        "4": {"episodes": 0, "early_terminated": 0},
+    }
+    res = summarize(logs, p_attach=0.85, theta_deg=90.0, horizon_s=H)
+    assert res["placement_failures"] == groups
+    check_schema(_doc([res]))
+    (line,) = diagnostic_lines(_doc([res]))
+    assert "0: 1/2, 1: 1/2, 3: 1/1" in line
+
+
 # --------------------------------------------------------------------------- JSON contract
 
 
@@ -189,6 +272,15 @@ def test_schema_check_fails_on_broken_documents():
         check_schema(_doc([{**good, "early_termination_rate": 4.0}]))  # a percentage
     with pytest.raises(SchemaError):
         check_schema({**_doc([good]), "extra": 1})
+    # a document written before the diagnostics validates; one with half of them does not
+    legacy = {k: v for k, v in good.items() if k not in DIAGNOSTIC_KEYS}
+    check_schema(_doc([legacy]))
+    assert diagnostic_lines(_doc([legacy])) == []
+    with pytest.raises(SchemaError):
+        check_schema(_doc([{**legacy, "tracking": good["tracking"]}]))
+    bad_groups = {**good["placement_failures"], "0": {"episodes": 0, "early_terminated": 0}}
+    with pytest.raises(SchemaError):  # the groups no longer add up to the episodes
+        check_schema(_doc([{**good, "placement_failures": bad_groups}]))
 
 
 def test_markdown_has_the_table_i_layout():

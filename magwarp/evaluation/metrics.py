@@ -18,6 +18,15 @@ Definitions (docs/evaluation.md states them with the edge cases):
 - recovery rate at dT: of the episode's adhesion failures (failed draws) at times
   t_f <= T_hor - dT, the fraction after which the episode runs more than dT further
   without a termination; None when no failure is counted for that dT.
+
+Two diagnostics beside the paper's metrics (not in its Table I):
+
+- tracking gain of vx, vy, wz: the least-squares slope through the origin of the
+  episodes' mean velocity on their command, sum(c v_mean) / sum(c^2): 1 when the robot
+  goes where it is told on average, 0 when it ignores the command (an RMSE alone cannot
+  tell a slow walk from standing still);
+- early termination by failed placement draws: episodes grouped by how many feet failed
+  their draw at the episode start (DESIGN.md section 3), with how many of each ended early.
 """
 
 from __future__ import annotations
@@ -37,6 +46,11 @@ TIME_EPS = 1e-6
 TERMINATIONS: tuple[str, ...] = ("fell", "stuck")
 """Early-termination kinds, in the order of the JSON's ``terminations`` object."""
 
+VELOCITY_AXES: tuple[str, ...] = ("vx", "vy", "wz")
+"""The command's components, in the order of ``EpisodeLog.command`` and ``vel_sum``."""
+
+NUM_FEET = 4
+
 
 @dataclass(frozen=True)
 class EpisodeLog:
@@ -51,7 +65,10 @@ class EpisodeLog:
         stance_samples: (leg, sample) pairs in clock stance (swing flag 0).
         retained_samples: of those, pairs whose foot is attached with force > 0.
         failure_times: time [s] since the episode start of every adhesion failure
-            (failed draw), one entry per failure, ascending.
+            (failed draw), one entry per failure, ascending; the placement draws of the
+            episode start are at 0.
+        command: the episode's command (vx, vy, wz).
+        vel_sum: sum over the velocity samples of [vx, vy, wz].
     """
 
     length_s: float
@@ -62,6 +79,8 @@ class EpisodeLog:
     stance_samples: int = 0
     retained_samples: int = 0
     failure_times: tuple[float, ...] = field(default_factory=tuple)
+    command: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    vel_sum: tuple[float, float, float] = (0.0, 0.0, 0.0)
 
     def __post_init__(self) -> None:
         if self.termination is not None and self.termination not in TERMINATIONS:
@@ -101,6 +120,8 @@ class EpisodeLog:
             stance_samples=int(stance.sum()),
             retained_samples=int(kept.sum()),
             failure_times=tuple(sorted(float(t) for t in failure_times)),
+            command=tuple(float(c) for c in np.asarray(command, dtype=np.float64).reshape(3)),
+            vel_sum=tuple(float(x) for x in v.sum(axis=0)),
         )
 
 
@@ -178,6 +199,50 @@ def mean_std(values: Iterable[float | None]) -> dict[str, float | None]:
     return {"mean": finite_or_none(arr.mean()), "std": finite_or_none(arr.std())}
 
 
+def placement_failures(log: EpisodeLog) -> int:
+    """How many feet failed their placement draw at the episode start (failures at t = 0)."""
+    return sum(1 for t in log.failure_times if t < TIME_EPS)
+
+
+def episode_mean_velocity(log: EpisodeLog) -> np.ndarray | None:
+    """The episode's mean [vx, vy, wz] over its velocity samples; None without samples."""
+    if log.vel_samples <= 0:
+        return None
+    return np.asarray(log.vel_sum, dtype=np.float64) / log.vel_samples
+
+
+def tracking(logs: Sequence[EpisodeLog]) -> dict:
+    """{"gain": {vx, vy, wz}, "speed": {mean, std}, "command_speed": {mean, std}}.
+
+    gain: sum(c v_mean) / sum(c^2) over the episodes with velocity samples, per component
+    (None where every command is 0); speed / command_speed: the episodes' |mean (vx, vy)|
+    and |command (vx, vy)| [m/s].
+    """
+    pairs = [(np.asarray(lg.command, dtype=np.float64), m) for lg in logs
+             if (m := episode_mean_velocity(lg)) is not None]  # fmt: skip
+    gain: dict[str, float | None] = {}
+    for j, axis in enumerate(VELOCITY_AXES):
+        den = sum(c[j] * c[j] for c, _ in pairs)
+        num = sum(c[j] * m[j] for c, m in pairs)
+        gain[axis] = finite_or_none(num / den) if den > 0.0 else None
+    return {
+        "gain": gain,
+        "speed": mean_std(float(np.hypot(m[0], m[1])) for _, m in pairs),
+        "command_speed": mean_std(float(np.hypot(c[0], c[1])) for c, _ in pairs),
+    }
+
+
+def by_placement_failures(logs: Sequence[EpisodeLog]) -> dict[str, dict[str, int]]:
+    """{"0": {"episodes", "early_terminated"}, ..., "4": ...}: the episodes grouped by how
+    many feet failed their placement draw, and how many of each group ended early."""
+    out = {str(n): {"episodes": 0, "early_terminated": 0} for n in range(NUM_FEET + 1)}
+    for lg in logs:
+        group = out[str(min(placement_failures(lg), NUM_FEET))]
+        group["episodes"] += 1
+        group["early_terminated"] += int(early_terminated(lg))
+    return out
+
+
 def dt_key(dt_window: float) -> str:
     """JSON key of a recovery window: 1.2 -> "1.2"."""
     return f"{dt_window:g}"
@@ -211,6 +276,8 @@ def summarize(
         "retention": mean_std(episode_retention(lg) for lg in logs),
         "recovery_rate": recovery,
         "adhesion_failures": sum(len(lg.failure_times) for lg in logs),
+        "tracking": tracking(logs),
+        "placement_failures": by_placement_failures(logs),
     }
 
 
@@ -218,16 +285,21 @@ __all__ = [
     "RECOVERY_DT",
     "TERMINATIONS",
     "TIME_EPS",
+    "VELOCITY_AXES",
     "EpisodeLog",
+    "by_placement_failures",
     "dt_key",
     "early_terminated",
+    "episode_mean_velocity",
     "episode_retention",
     "episode_rmse",
     "finite_or_none",
     "mean_std",
+    "placement_failures",
     "recovery_counts",
     "recovery_rate",
     "retention",
     "summarize",
+    "tracking",
     "velocity_rmse",
 ]

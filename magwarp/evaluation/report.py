@@ -8,7 +8,11 @@ The JSON document (docs/evaluation.md) is::
                   "terminations": {"fell", "stuck"}, "avg_walking_time": {"mean", "std"},
                   "retention": {"mean", "std"},
                   "recovery_rate": {"1.2": {"mean", "std", "n"}, "2.4": .., "3.6": ..},
-                  "adhesion_failures"}, ...]}
+                  "adhesion_failures",
+                  "tracking": {"gain": {"vx", "vy", "wz"}, "speed": {"mean", "std"},
+                               "command_speed": {"mean", "std"}},
+                  "placement_failures": {"0": {"episodes", "early_terminated"}, .., "4": ..}},
+                 ...]}
 
 Rates are fractions in [0, 1]; undefined values are null; the file is strict JSON (no
 NaN / Infinity). :func:`check_schema` validates a document (for readers such as
@@ -25,13 +29,24 @@ from pathlib import Path
 from typing import Any
 
 from magwarp.errors import MagwarpError
-from magwarp.evaluation.metrics import RECOVERY_DT, TERMINATIONS, dt_key
+from magwarp.evaluation.metrics import (
+    NUM_FEET,
+    RECOVERY_DT,
+    TERMINATIONS,
+    VELOCITY_AXES,
+    dt_key,
+)
 
 TOP_KEYS = ("label", "controller", "seed", "config", "results")
+DIAGNOSTIC_KEYS = ("tracking", "placement_failures")
+"""Result keys beside the paper's metrics; documents written before 2026-12-15 lack them."""
 RESULT_KEYS = (
     "p_attach", "theta_deg", "episodes", "horizon_s", "vel_rmse", "early_termination_rate",
     "terminations", "avg_walking_time", "retention", "recovery_rate", "adhesion_failures",
+    *DIAGNOSTIC_KEYS,
 )  # fmt: skip
+TRACKING_KEYS = ("gain", "speed", "command_speed")
+PLACEMENT_GROUP_KEYS = ("episodes", "early_terminated")
 MEAN_STD_KEYS = ("mean", "std")
 RECOVERY_KEYS = ("mean", "std", "n")
 
@@ -104,14 +119,44 @@ def _keys(obj: Any, keys: Sequence[str], where: str) -> None:
         raise SchemaError(f"{where}: expected keys {list(keys)}, found {found}")
 
 
+def _count(x: Any) -> bool:
+    return isinstance(x, int) and not isinstance(x, bool) and x >= 0
+
+
+def _check_diagnostics(r: dict[str, Any], where: str) -> None:
+    tr = r["tracking"]
+    _keys(tr, TRACKING_KEYS, f"{where}.tracking")
+    _keys(tr["gain"], VELOCITY_AXES, f"{where}.tracking.gain")
+    if not all(_is_num(v) for v in tr["gain"].values()):
+        raise SchemaError(f"{where}.tracking.gain: values must be finite numbers or null")
+    for k in ("speed", "command_speed"):
+        _keys(tr[k], MEAN_STD_KEYS, f"{where}.tracking.{k}")
+        if not all(_is_num(v) for v in tr[k].values()):
+            raise SchemaError(f"{where}.tracking.{k}: values must be finite numbers or null")
+    groups = r["placement_failures"]
+    _keys(groups, tuple(str(n) for n in range(NUM_FEET + 1)), f"{where}.placement_failures")
+    for n, g in groups.items():
+        _keys(g, PLACEMENT_GROUP_KEYS, f"{where}.placement_failures.{n}")
+        if not (all(_count(v) for v in g.values()) and g["early_terminated"] <= g["episodes"]):
+            raise SchemaError(f"{where}.placement_failures.{n}: not a pair of counts")
+    if sum(g["episodes"] for g in groups.values()) != r["episodes"]:
+        raise SchemaError(f"{where}.placement_failures: groups do not add up to the episodes")
+
+
 def check_schema(doc: Any) -> None:
-    """Raise SchemaError unless ``doc`` follows the evaluation JSON contract exactly."""
+    """Raise SchemaError unless ``doc`` follows the evaluation JSON contract exactly (a
+    document written before the diagnostics existed may lack all of DIAGNOSTIC_KEYS)."""
     _keys(doc, TOP_KEYS, "document")
     if not isinstance(doc["results"], list):
         raise SchemaError("results: expected a list")
+    legacy = tuple(k for k in RESULT_KEYS if k not in DIAGNOSTIC_KEYS)
     for i, r in enumerate(doc["results"]):
         where = f"results[{i}]"
-        _keys(r, RESULT_KEYS, where)
+        if isinstance(r, dict) and not any(k in r for k in DIAGNOSTIC_KEYS):
+            _keys(r, legacy, where)
+        else:
+            _keys(r, RESULT_KEYS, where)
+            _check_diagnostics(r, where)
         for k in ("vel_rmse", "avg_walking_time", "retention"):
             _keys(r[k], MEAN_STD_KEYS, f"{where}.{k}")
             if not all(_is_num(v) for v in r[k].values()):
@@ -129,7 +174,7 @@ def check_schema(doc: Any) -> None:
             if not isinstance(rec["n"], int) or rec["n"] < 0:
                 raise SchemaError(f"{where}.recovery_rate.{w}.n: not a count")
         counts = [*r["terminations"].values(), r["adhesion_failures"], r["episodes"]]
-        if not all(isinstance(c, int) and not isinstance(c, bool) and c >= 0 for c in counts):
+        if not all(_count(c) for c in counts):
             raise SchemaError(f"{where}: counts must be non-negative integers")
         if not 0.0 <= r["p_attach"] <= 1.0:
             raise SchemaError(f"{where}.p_attach: outside [0, 1]")
@@ -178,10 +223,39 @@ def results_table(doc: dict[str, Any]):
     return table
 
 
+def _num(x: float | None, digits: int = 2) -> str:
+    return "—" if x is None else f"{x:.{digits}f}"
+
+
+def diagnostic_lines(doc: dict[str, Any]) -> list[str]:
+    """One line per condition with the diagnostics beside Table I (absent in old files)."""
+    lines = []
+    for r in doc["results"]:
+        if "tracking" not in r:
+            continue
+        tr = r["tracking"]
+        gain = " ".join(f"{k} {_num(v)}" for k, v in tr["gain"].items())
+        groups = ", ".join(
+            f"{n}: {g['early_terminated']}/{g['episodes']}"
+            for n, g in r["placement_failures"].items()
+            if g["episodes"]
+        )
+        lines.append(
+            f"p_attach {float(r['p_attach'])}, θ {r['theta_deg']:g}°: tracking gain {gain}; "
+            f"speed {_num(tr['speed']['mean'], 3)} m/s for commands of "
+            f"{_num(tr['command_speed']['mean'], 3)} m/s; early terminated / episodes by "
+            f"failed placement draws {groups}"
+        )
+    return lines
+
+
 def print_table(doc: dict[str, Any], console=None) -> None:
     from rich.console import Console
 
-    (console or Console()).print(results_table(doc))
+    console = console or Console()
+    console.print(results_table(doc))
+    for line in diagnostic_lines(doc):
+        console.print(line, markup=False)
 
 
 def _condition_key(r: dict[str, Any]) -> tuple:
@@ -236,11 +310,13 @@ def write_markdown(docs: Sequence[dict[str, Any]], path: str | os.PathLike) -> P
 
 
 __all__ = [
+    "DIAGNOSTIC_KEYS",
     "RESULT_KEYS",
     "TOP_KEYS",
     "OutputError",
     "SchemaError",
     "check_schema",
+    "diagnostic_lines",
     "dumps",
     "markdown",
     "print_table",

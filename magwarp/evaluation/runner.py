@@ -508,6 +508,7 @@ def run_batch(env, controller: Controller, take: int, trace=None, record=None) -
         placement = failed.sum(1).to(torch.int64)
         active = torch.ones(W, dtype=torch.bool, device=dev)
         sq_sum = torch.zeros(W, dtype=torch.float64, device=dev)
+        vel_sum = torch.zeros(W, 3, dtype=torch.float64, device=dev)
         n_vel = torch.zeros(W, dtype=torch.int64, device=dev)
         n_stance = torch.zeros(W, dtype=torch.int64, device=dev)
         n_kept = torch.zeros(W, dtype=torch.int64, device=dev)
@@ -531,6 +532,7 @@ def run_batch(env, controller: Controller, take: int, trace=None, record=None) -
             vel = torch.cat((lin[:, :2], ang[:, 2:3]), dim=1)
             err2 = ((vel - command) ** 2).sum(1).to(torch.float64)
             sq_sum += torch.where(live, err2, zero64)
+            vel_sum += torch.where(live[:, None], vel.to(torch.float64), zero64)
             n_vel += live.to(torch.int64)
             fails[k] = torch.where(live, (failed - failed_prev).clamp(min=0).sum(1), 0)
             failed_prev.copy_(failed)
@@ -542,8 +544,9 @@ def run_batch(env, controller: Controller, take: int, trace=None, record=None) -
             if (k + 1) % STOP_CHECK_EVERY == 0 and not bool(active.any()):
                 break
         host = {name: v.cpu().numpy() for name, v in (
-            ("sq", sq_sum), ("nv", n_vel), ("ns", n_stance), ("nk", n_kept), ("fails", fails),
-            ("end", end_step), ("out", outcome), ("place", placement))}  # fmt: skip
+            ("sq", sq_sum), ("vs", vel_sum), ("cmd", command), ("nv", n_vel), ("ns", n_stance),
+            ("nk", n_kept), ("fails", fails), ("end", end_step), ("out", outcome),
+            ("place", placement))}  # fmt: skip
     logs = []
     names = {0: None, 1: "fell", 2: "stuck"}
     if trace is not None:
@@ -566,6 +569,8 @@ def run_batch(env, controller: Controller, take: int, trace=None, record=None) -
                 stance_samples=int(host["ns"][w]),
                 retained_samples=int(host["nk"][w]),
                 failure_times=tuple(times),
+                command=tuple(float(c) for c in host["cmd"][w]),
+                vel_sum=tuple(float(x) for x in host["vs"][w]),
             )
         )
     return logs
