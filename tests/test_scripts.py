@@ -1,4 +1,5 @@
-"""scripts/branch_run.sh: a new run folder from a checkpoint kept in another run's tarball."""
+"""scripts/: branch_run.sh (a new run folder from a checkpoint kept in another run's tarball) and
+placement_probe.py (falls by failed placement draws)."""
 
 from __future__ import annotations
 
@@ -51,3 +52,33 @@ def test_branch_bad_input_exit_2(tmp_path, which):
     assert r.returncode == 2
     assert r.stderr.strip().startswith("branch_run:") and len(r.stderr.strip().splitlines()) == 1
     assert not (tmp_path / "c" / "run_x.tgz").exists()
+
+
+# --------------------------------------------------------------------------- placement probe
+
+
+def _placement_probe():
+    import importlib.util
+
+    path = Path(__file__).resolve().parents[1] / "scripts" / "placement_probe.py"
+    spec = importlib.util.spec_from_file_location("placement_probe", path)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+@pytest.mark.parametrize("contact", ["estimator", "sim"])
+def test_placement_probe_groups_the_starts_by_failed_draws(contact):
+    mod = _placement_probe()
+    none = mod.probe("pretrained", 4, 0.0, 0.3, contact)
+    # p_attach 0: every foot fails its placement draw, and no magnet holds the robot
+    assert none["by_failed_placement_draws"]["4"] == {"episodes": 4, "fell": 4}
+    assert none["fell"] == 4
+    all_ok = mod.probe("pretrained", 4, 1.0, 0.1, contact)
+    assert all_ok["by_failed_placement_draws"]["0"]["episodes"] == 4
+    assert all(g["episodes"] == 0 for g in all_ok["by_single_failed_foot"].values())
+
+
+def test_placement_probe_bad_input_exit_2(capsys):
+    assert _placement_probe().main(["--worlds", "0"]) == 2
+    assert "placement_probe:" in capsys.readouterr().err
