@@ -37,6 +37,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from magwarp.robot import LEG_NAMES
+
 RECOVERY_DT: tuple[float, ...] = (1.2, 2.4, 3.6)
 """The paper's recovery windows dT [s] (Table I)."""
 
@@ -49,7 +51,7 @@ TERMINATIONS: tuple[str, ...] = ("fell", "stuck")
 VELOCITY_AXES: tuple[str, ...] = ("vx", "vy", "wz")
 """The command's components, in the order of ``EpisodeLog.command`` and ``vel_sum``."""
 
-NUM_FEET = 4
+NUM_FEET = len(LEG_NAMES)
 
 
 @dataclass(frozen=True)
