@@ -160,9 +160,21 @@ class RewardSettings:
     """c_i of R_am: clock (1 outside the leg's swing window, the Phase-1 text), contact (the
     foot touches the surface, Table II as printed) or auto (the variant's: default clock,
     literal contact). docs/rewards.md."""
+    lv_scale: float | None = None
+    """R_lv's weight; None = the variant's (3.0)."""
+    lv_k: float | None = None
+    """[s^2/m^2] R_lv width exp(-k |v_des - v|^2); None = the variant's (default 25)."""
+    av_scale: float | None = None
+    """R_av's weight; None = the variant's (3.0)."""
+    av_k: float | None = None
+    """[s^2/rad^2] R_av width; None = the variant's (default 16)."""
+    fs_scale: float | None = None
+    """[s^2/m^2] R_fs (foot slip) scale; None = the variant's (default 10)."""
+    penalty_k: float | None = None
+    """k of the factor exp(-k sum penalties); None = the variant's (0.2, the paper's)."""
 
     def params(self) -> RewardParams:
-        """The kernels' ``RewardParams`` of these settings (ConfigError on a bad name)."""
+        """The kernels' ``RewardParams`` of these settings (ConfigError on a bad value)."""
         from magwarp.kernels.reference.rewards import MAGNET_TARGETS, VARIANTS, RewardParams
 
         if self.variant not in VARIANTS:
@@ -177,7 +189,25 @@ class RewardSettings:
         params = RewardParams.from_variant(self.variant)
         if self.magnet_target != "auto":
             params = dataclasses.replace(params, magnet_target=self.magnet_target)
-        return params
+        return dataclasses.replace(params, **self._scale_overrides())
+
+    def _scale_overrides(self) -> dict[str, float]:
+        overrides = {}
+        for name in REWARD_SCALE_OVERRIDES:
+            value = getattr(self, name)
+            if value is None:
+                continue
+            if not math.isfinite(value) or value < 0.0 or (value == 0.0 and name != "penalty_k"):
+                bound = ">= 0" if name == "penalty_k" else "> 0"
+                raise ConfigError(f"env.reward.{name} must be finite and {bound}, got {value}")
+            overrides[name] = float(value)
+        return overrides
+
+
+REWARD_SCALE_OVERRIDES: tuple[str, ...] = (
+    "lv_scale", "lv_k", "av_scale", "av_k", "fs_scale", "penalty_k",
+)
+"""RewardSettings fields that replace the RewardParams field of the same name when set."""
 
 
 @dataclass(frozen=True)

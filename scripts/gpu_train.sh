@@ -29,6 +29,13 @@ if [ -f "$CACHE/run_$NAME.tgz" ]; then
   rm -rf "$RUN"; tar xzf "$CACHE/run_$NAME.tgz" -C /tmp
   args=(--resume "$RUN/checkpoints/last.pt" --iterations "${ITERS:-20}" --out "$RUN")
 fi
+# the iteration a checkpoint would run next (0 = none), printed at both ends of the call so
+# that a carried run folder can be told from another call's
+next_iteration() {
+  python -c "import sys, torch; print(torch.load(sys.argv[1], map_location='cpu', weights_only=False)['iteration'])" \
+    "$RUN/checkpoints/last.pt" 2>/dev/null || echo 0
+}
+echo "run $NAME: starts at iteration $(next_iteration)" | tee "$OUT/iterations.txt"
 # shellcheck disable=SC2086
 timeout -s INT -k 40 "${TRAIN_TIMEOUT:-420}" python ${TRAIN_CMD:--m magwarp.cli train} "${args[@]}" \
   ${EXTRA:-} > /tmp/train_raw.log 2>&1
@@ -38,6 +45,7 @@ grep -v "$NOISE" /tmp/train_raw.log | tail -150 > "$OUT/train_$NAME.log"
   grep "$NOISE" /tmp/train_raw.log | cut -c1-160 | sort | uniq -c | sort -rn | head -5; } \
   >> "$OUT/train_$NAME.log"
 tail -5 "$OUT/train_$NAME.log"
+echo "run $NAME: ends at iteration $(next_iteration)" | tee -a "$OUT/iterations.txt"
 files=$(cd /tmp && find "run_$NAME" -type f ! -name 'iter_*.pt' ! -name 'events.out.*')
 for k in ${KEEP:-}; do [ -f "$RUN/checkpoints/$k" ] && files="$files run_$NAME/checkpoints/$k"; done
 # shellcheck disable=SC2086

@@ -1,28 +1,29 @@
 """The training reward a controller earns on the wall (a diagnostic; docs/results.md).
 
     python scripts/reward_probe.py --controller policy|mpc|mpc-no-ff|mpc-static-ff|policy-clock \
-        [--policy PATH|pretrained] [--iteration K] [--worlds 16] [--seconds 5] [--p-attach 1]
+        [--policy PATH|pretrained] [--iteration K] [--worlds 16] [--seconds 5] [--p-attach 1] \
+        [--theta 90]
 
 Builds the env a policy was trained in (``--policy``, default the shipped one), pins it to
-the wall at ``--p-attach``, sets the curriculum to ``--iteration`` (default: the
-checkpoint's, so kappa and the smoothness terms are what training saw last), runs one
-episode per world and prints the mean reward per step, the mean return, the mean episode
-length and every reward term's mean per step over the live steps. ``mpc-no-ff`` is the MPC
-without its feed-forward torques (PD targets only, the policy's action space);
-``mpc-static-ff`` replaces the MPC's QP forces by the minimum-norm static equilibrium of
-gravity over the stance feet (sum f = -m g, sum r x f = 0: no dynamics, no friction or
-adhesion limits), the simplest feed-forward an env could give a policy; ``policy-clock``
-takes the magnet commands from the gait clock (``magwarp eval --magnets clock``);
-``--gravity-feedforward`` turns on the env's own static gravity compensation (with
-``mpc-no-ff``: the MPC's PD targets on top of it); ``--contact estimator`` makes the
-magnets' contact recognition use the policy's estimator (as the policy's own rollouts
-do) instead of the controller's (the geometric contact for the MPC); ``--action-noise S``
-adds white Gaussian noise of std S (action units) to the 12 joint actions every step,
-as PPO's exploration does (the shipped policy's std is ~0.11); ``--set KEY=VALUE`` overrides
-an env field (docs/config.md names without the ``env.`` prefix, e.g.
+the wall (or the inclination ``--theta`` in degrees, 0 = floor) at ``--p-attach``, sets
+the curriculum to ``--iteration`` (default: the checkpoint's, so kappa and the smoothness
+terms are what training saw last), runs one episode per world and prints the mean reward
+per step, the mean return, the mean episode length and every reward term's mean per step
+over the live steps. ``mpc-no-ff`` is the MPC without its feed-forward torques (PD targets
+only, the policy's action space); ``mpc-static-ff`` replaces the MPC's QP forces by the
+minimum-norm static equilibrium of gravity over the stance feet (sum f = -m g, sum r x f =
+0: no dynamics, no friction or adhesion limits), the simplest feed-forward an env could
+give a policy; ``policy-clock`` takes the magnet commands from the gait clock (``magwarp
+eval --magnets clock``); ``--gravity-feedforward`` turns on the env's own static gravity
+compensation (with ``mpc-no-ff``: the MPC's PD targets on top of it); ``--contact
+estimator`` makes the magnets' contact recognition use the policy's estimator (as the
+policy's own rollouts do) instead of the controller's (the geometric contact for the MPC);
+``--action-noise S`` adds white Gaussian noise of std S (action units) to the 12 joint
+actions every step, as PPO's exploration does (the shipped policy's std is ~0.11); ``--set
+KEY=VALUE`` overrides an env field (docs/config.md names without the ``env.`` prefix, e.g.
 ``adhesion.approach_limit_in_contact=false``). The report includes the deepest point of an
-attached foot below the surface over the live control steps. Bad
-input: one line on stderr, exit code 2.
+attached foot below the surface over the live control steps. Bad input: one line on
+stderr, exit code 2.
 """
 
 from __future__ import annotations
@@ -79,7 +80,7 @@ def _static_mpc():
 def probe(controller: str, policy: str, iteration: int | None, worlds: int, seconds: float,
           p_attach: float, gravity_feedforward: bool = False,
           contact_source: str = "controller", action_noise: float = 0.0,
-          overrides: tuple[str, ...] = ()) -> dict:  # fmt: skip
+          overrides: tuple[str, ...] = (), theta_deg: float = 90.0) -> dict:  # fmt: skip
     import torch
     import warp as wp
 
@@ -95,7 +96,7 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
     pol = make_controller(None, policy)
     opts = EvalOptions(policy=policy, episodes=worlds, worlds=worlds, device="cpu",
                        horizon_s=seconds)  # fmt: skip
-    cfg = eval_env_config(pol.base_env_config(), opts, False, 90.0, p_attach)
+    cfg = eval_env_config(pol.base_env_config(), opts, False, theta_deg, p_attach)
     if gravity_feedforward:  # the env's static gravity compensation (docs/env.md)
         cfg = dataclasses.replace(cfg, sim=dataclasses.replace(cfg.sim, gravity_feedforward=True))
     if overrides:
@@ -115,7 +116,7 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
     if controller.startswith("mpc"):
         pol.bind(env)  # the layout check, so that the reward is the policy's env's
     k = int(pol.ckpt["iteration"]) if iteration is None else iteration
-    env.set_conditions(90.0, p_attach, seed=0)
+    env.set_conditions(theta_deg, p_attach, seed=0)
     env.set_iteration(k)
     env.reset()
     W, T = env.num_worlds, env.max_episode_steps
@@ -152,6 +153,7 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
         "policy": policy,
         "iteration": k,
         "p_attach": p_attach,
+        "theta_deg": theta_deg,
         "gravity_feedforward": bool(env.cfg.sim.gravity_feedforward),
         "contact": contact_source,
         "action_noise": action_noise,
@@ -178,6 +180,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--worlds", type=int, default=16)
     ap.add_argument("--seconds", type=float, default=5.0)
     ap.add_argument("--p-attach", type=float, default=1.0)
+    ap.add_argument("--theta", type=float, default=90.0, help="inclination [deg], 0 = floor")
     ap.add_argument("--gravity-feedforward", action="store_true",
                     help="turn on the env's static gravity compensation")  # fmt: skip
     ap.add_argument("--contact", choices=("controller", "estimator"), default="controller",
@@ -194,13 +197,15 @@ def main(argv: list[str] | None = None) -> int:
     def work() -> dict:
         if a.worlds < 1 or a.seconds <= 0 or not 0.0 <= a.p_attach <= 1.0:
             raise ValueError("--worlds >= 1, --seconds > 0 and --p-attach in [0, 1]")
+        if not 0.0 <= a.theta <= 180.0:
+            raise ValueError(f"--theta must be in [0, 180] degrees, got {a.theta}")
         if a.iteration is not None and a.iteration < 0:
             raise ValueError(f"--iteration must be >= 0, got {a.iteration}")
         if not a.action_noise >= 0.0:
             raise ValueError(f"--action-noise must be >= 0, got {a.action_noise}")
         return probe(a.controller, a.policy, a.iteration, a.worlds, a.seconds, a.p_attach,
                      a.gravity_feedforward, a.contact, a.action_noise,
-                     tuple(a.overrides))  # fmt: skip
+                     tuple(a.overrides), a.theta)  # fmt: skip
 
     return scripting.report_or_exit_code(ap.prog, work, a.json)
 

@@ -209,6 +209,19 @@ def test_adhesion_approach_settings_reach_the_kernel_config():
         kernel_cfg(approach_allowance=-1e-3)
 
 
+def test_reward_scale_overrides_reach_the_reward_kernel():
+    """penalty_k = 0 turns the multiplicative factor into exactly 1; the default is < 1."""
+    from magwarp.config import RewardSettings
+
+    factors = {}
+    for k in (None, 0.0):
+        env = make_env(4, theta_deg=0.0, p_attach=1.0, reward=RewardSettings(penalty_k=k))
+        run(env, hold_actions(env, 0.0), 0.1)
+        factors[k] = env.factor.numpy().copy()
+    assert np.all(factors[0.0] == 1.0)
+    assert np.all(factors[None] < 1.0)
+
+
 @pytest.mark.parametrize("min_release", [0.0, 0.1])
 def test_magnet_blips_escape_the_stuck_rule_only_without_a_minimum_release(min_release):
     """On the wall under a walking command, one foot's magnet is switched off for one
