@@ -2,10 +2,13 @@
 
 ``magwarp eval --controller mpc`` always runs the default :class:`MPCConfig`; this runs the
 same episodes (the evaluation runner's env setup, batches and metrics) with ``--set
-key=value`` overrides of MPCConfig fields, so every tuning figure in docs/mpc.md can be
-reproduced::
+key=value`` overrides of MPCConfig fields (and ``--env key=value`` overrides of the env, as
+``magwarp eval --set`` takes them, e.g. a fixed command), so every tuning figure in
+docs/mpc.md can be reproduced::
 
     python -m magwarp.control.tune --episodes 32 --seed 4 --set max_travel=0.14
+    python -m magwarp.control.tune --episodes 4 --horizon 4 --set max_travel=0.2 \
+        --env commands.vx=0.3,0.3 --env commands.vy=0,0 --env commands.wz=0,0
 """
 
 from __future__ import annotations
@@ -67,7 +70,7 @@ def run(args: argparse.Namespace) -> dict[str, Any]:
         raise ConfigError(str(e)) from None
     opts = EvalOptions(episodes=args.episodes, horizon_s=args.horizon, p_attach=(args.p_attach,),
                        theta_deg=(args.theta,), device=args.device, worlds=args.worlds,
-                       seed=args.seed)  # fmt: skip
+                       seed=args.seed, overrides=tuple(args.env or ()))  # fmt: skip
     validate(opts)
     controller = MPCController(config)
     cfg = eval_env_config(controller.base_env_config(), opts, False, args.theta, args.p_attach)
@@ -95,6 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--device", default="cpu")
     ap.add_argument("--set", action="append", metavar="KEY=VALUE", help="MPCConfig field")
+    ap.add_argument("--env", action="append", metavar="KEY=VALUE",
+                    help="env field, as magwarp eval --set takes it")  # fmt: skip
     ap.add_argument("--json", metavar="PATH", help="also write the summary as JSON")
     args = ap.parse_args(argv)
     try:
@@ -109,6 +114,10 @@ def main(argv: list[str] | None = None) -> int:
           f"({r['terminations']['fell']} fell, {r['terminations']['stuck']} stuck of "
           f"{r['episodes']}), vel RMSE {rmse['mean']:.4f} +- {rmse['std']:.4f}, retention "
           f"{100 * r['retention']['mean']:.2f} %, {doc['wall_s']:.0f} s")  # fmt: skip
+    gain = ", ".join(f"{k} {'-' if v is None else f'{v:.2f}'}"
+                     for k, v in r["tracking"]["gain"].items())  # fmt: skip
+    print(f"  tracking gain {gain}; speed {r['tracking']['speed']['mean']:.3f} m/s for "
+          f"commands of {r['tracking']['command_speed']['mean']:.3f} m/s")  # fmt: skip
     if args.json:
         from magwarp.evaluation.report import write_json
 
