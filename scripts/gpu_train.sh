@@ -52,7 +52,10 @@ for k in ${KEEP:-}; do [ -f "$RUN/checkpoints/$k" ] && files="$files run_$NAME/c
 (cd /tmp && tar czf "$OUT/run_$NAME.tgz" $files)
 (cd /tmp && find "run_$NAME" -name 'events.out.*' -newer "$OUT/gpu.txt" -print0 \
   | tar czf "$OUT/events_$NAME.tgz" --null -T -)
-tar czf "$OUT/warpcache.tgz" -C "$WARP_CACHE_PATH" . 2>/dev/null
+# CUDA binaries only: this host loads the CUBINs it compiles; the PTX twins and the CPU
+# modules (.cpp/.o) of a cache built on the CPU machine are never read here (-30 % size)
+tar czf "$OUT/warpcache.tgz" --exclude='*.ptx' --exclude='*.cpp' --exclude='*.o' \
+  -C "$WARP_CACHE_PATH" . 2>/dev/null
 # shellcheck disable=SC2086
 if [ "${EVAL_EPISODES:-0}" -gt 0 ] && [ -f "$RUN/checkpoints/last.pt" ]; then
   timeout -k 10 "${EVAL_TIMEOUT:-150}" python -m magwarp.cli eval --policy "$RUN/checkpoints/last.pt" \
