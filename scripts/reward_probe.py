@@ -21,7 +21,9 @@ policy's own rollouts do) instead of the controller's (the geometric contact for
 ``--action-noise S`` adds white Gaussian noise of std S (action units) to the 12 joint
 actions every step, as PPO's exploration does (the shipped policy's std is ~0.11); ``--set
 KEY=VALUE`` overrides an env field (docs/config.md names without the ``env.`` prefix, e.g.
-``adhesion.approach_limit_in_contact=false``). The report includes the deepest point of an
+``adhesion.approach_limit_in_contact=false``); ``--mpc-set KEY=VALUE`` overrides an
+``MPCConfig`` field of the MPC controllers, as ``python -m magwarp.control.tune --set``
+does (e.g. ``max_travel=0.2``). The report includes the deepest point of an
 attached foot below the surface over the live control steps. Bad input: one line on
 stderr, exit code 2.
 """
@@ -62,7 +64,7 @@ def static_equilibrium_forces(r: np.ndarray, stance: np.ndarray, weight: np.ndar
     return stance_forces(r, np.zeros((r.shape[0], 3)), weight, stance, damping=0.0)
 
 
-def _static_mpc():
+def _static_mpc(config=None):
     from magwarp.control.mpc import MPCController
 
     class StaticEquilibriumMPC(MPCController):
@@ -74,13 +76,14 @@ def _static_mpc():
             self.plan = np.repeat(f[:, None], self.cfg.horizon, axis=1)
             self.plan_age[:] = 0
 
-    return StaticEquilibriumMPC()
+    return StaticEquilibriumMPC(config)
 
 
 def probe(controller: str, policy: str, iteration: int | None, worlds: int, seconds: float,
           p_attach: float, gravity_feedforward: bool = False,
           contact_source: str = "controller", action_noise: float = 0.0,
-          overrides: tuple[str, ...] = (), theta_deg: float = 90.0) -> dict:  # fmt: skip
+          overrides: tuple[str, ...] = (), theta_deg: float = 90.0,
+          mpc_overrides: tuple[str, ...] = ()) -> dict:  # fmt: skip
     import torch
     import warp as wp
 
@@ -104,13 +107,17 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
 
         cfg = apply_overrides(cfg, list(overrides))
     check_device("cpu")
+    from magwarp.control.mpc import MPCConfig, MPCController
+    from magwarp.control.tune import parse_overrides
+
+    mpc_config = MPCConfig(**parse_overrides(list(mpc_overrides)))
     env = ClimbEnv(cfg)
     ctl = {
         "policy": lambda: pol,
         "policy-clock": lambda: ClockMagnets(pol),
-        "mpc": lambda: make_controller("mpc", None),
-        "mpc-no-ff": lambda: _NoFeedforward(make_controller("mpc", None)),
-        "mpc-static-ff": _static_mpc,
+        "mpc": lambda: MPCController(mpc_config),
+        "mpc-no-ff": lambda: _NoFeedforward(MPCController(mpc_config)),
+        "mpc-static-ff": lambda: _static_mpc(mpc_config),
     }[controller]()
     ctl.bind(env)
     if controller.startswith("mpc"):
@@ -158,6 +165,7 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
         "contact": contact_source,
         "action_noise": action_noise,
         "overrides": list(overrides),
+        "mpc_overrides": list(mpc_overrides),
         "deepest_attached_foot_mm": -1e3 * float(lowest),
         "worlds": W,
         "horizon_s": T * env.control_dt,
@@ -189,6 +197,8 @@ def main(argv: list[str] | None = None) -> int:
                     help="std of white noise on the joint actions (action units)")  # fmt: skip
     ap.add_argument("--set", dest="overrides", action="append", default=[],
                     metavar="KEY=VALUE", help="override an env field (repeatable)")  # fmt: skip
+    ap.add_argument("--mpc-set", dest="mpc_overrides", action="append", default=[],
+                    metavar="KEY=VALUE", help="an MPCConfig field (repeatable)")  # fmt: skip
     ap.add_argument("--json", default=None)
     a = scripting.parse_or_exit_code(ap, argv)
     if isinstance(a, int):
@@ -205,7 +215,7 @@ def main(argv: list[str] | None = None) -> int:
             raise ValueError(f"--action-noise must be >= 0, got {a.action_noise}")
         return probe(a.controller, a.policy, a.iteration, a.worlds, a.seconds, a.p_attach,
                      a.gravity_feedforward, a.contact, a.action_noise,
-                     tuple(a.overrides), a.theta)  # fmt: skip
+                     tuple(a.overrides), a.theta, tuple(a.mpc_overrides))  # fmt: skip
 
     return scripting.report_or_exit_code(ap.prog, work, a.json)
 

@@ -79,6 +79,10 @@ def test_action_noise_and_estimator_contact_change_the_run_reproducibly(probe_mo
                            overrides=("adhesion.approach_limit=false",))  # fmt: skip
     assert over["overrides"] == ["adhesion.approach_limit=false"]
     assert over["mean_reward_per_step"] != clean["mean_reward_per_step"]
+    fast = probe_mod.probe("mpc", "pretrained", None, 2, 0.1, 1.0,
+                           mpc_overrides=("max_travel=0.3",))  # fmt: skip
+    assert fast["mpc_overrides"] == ["max_travel=0.3"] and clean["mpc_overrides"] == []
+    assert fast["mean_reward_per_step"] != clean["mean_reward_per_step"]
     floor = probe_mod.probe("mpc", "pretrained", None, 2, 0.1, 1.0, theta_deg=0.0)
     assert floor["theta_deg"] == 0.0 and clean["theta_deg"] == 90.0
     assert floor["mean_reward_per_step"] != clean["mean_reward_per_step"]
@@ -88,7 +92,7 @@ def test_action_noise_and_estimator_contact_change_the_run_reproducibly(probe_mo
                                   ["--policy", "/nonexistent.pt"], ["--controller", "x"],
                                   ["--seconds", "0.013"], ["--action-noise", "-1"],
                                   ["--contact", "x"], ["--set", "adhesion.nope=1"],
-                                  ["--theta", "200"]])  # fmt: skip
+                                  ["--theta", "200"], ["--mpc-set", "nope=1"]])  # fmt: skip
 def test_bad_input_exit_2(probe_mod, args, capsys):
     assert probe_mod.main(args) == 2
     err = [ln for ln in capsys.readouterr().err.strip().splitlines() if "CUDA" not in ln]
