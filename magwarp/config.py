@@ -197,8 +197,9 @@ class RewardSettings:
             value = getattr(self, name)
             if value is None:
                 continue
-            if not math.isfinite(value) or value < 0.0 or (value == 0.0 and name != "penalty_k"):
-                bound = ">= 0" if name == "penalty_k" else "> 0"
+            zero_ok = name == "penalty_k"  # 0 = no penalties at all; a zero scale or width is not
+            if not math.isfinite(value) or value < 0.0 or (value == 0.0 and not zero_ok):
+                bound = ">= 0" if zero_ok else "> 0"
                 raise ConfigError(f"env.reward.{name} must be finite and {bound}, got {value}")
             overrides[name] = float(value)
         return overrides

@@ -1,4 +1,4 @@
-"""The training reward a controller earns on the wall (a diagnostic; docs/results.md).
+"""The training reward a controller earns on the wall or floor (a diagnostic; docs/results.md).
 
     python scripts/reward_probe.py --controller policy|mpc|mpc-no-ff|mpc-static-ff|policy-clock \
         [--policy PATH|pretrained] [--iteration K] [--worlds 16] [--seconds 5] [--p-attach 1] \
@@ -23,9 +23,8 @@ actions every step, as PPO's exploration does (the shipped policy's std is ~0.11
 KEY=VALUE`` overrides an env field (docs/config.md names without the ``env.`` prefix, e.g.
 ``adhesion.approach_limit_in_contact=false``); ``--mpc-set KEY=VALUE`` overrides an
 ``MPCConfig`` field of the MPC controllers, as ``python -m magwarp.control.tune --set``
-does (e.g. ``max_travel=0.2``). The report includes the deepest point of an
-attached foot below the surface over the live control steps. Bad input: one line on
-stderr, exit code 2.
+does (e.g. ``max_travel=0.2``). The report includes the deepest point of an attached foot
+below the surface over the live control steps. Bad input: one line on stderr, exit code 2.
 """
 
 from __future__ import annotations
