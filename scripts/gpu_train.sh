@@ -12,7 +12,9 @@
 # $OUT/train_$NAME.log and $OUT/warpcache.tgz. EVAL_EPISODES=N then evaluates last.pt on
 # the GPU (magwarp eval, N episodes at p_attach 1.0 and 0.85, at most EVAL_TIMEOUT s) into
 # $OUT/eval_$NAME.json;
-# EVAL_EXTRA goes to that eval (e.g. an env override the run trained with, without env.).
+# EVAL_EXTRA goes to that eval (e.g. an env override the run trained with, without env.);
+# EVAL_EXTRA2, when set, runs a second eval with those options into $OUT/eval_${NAME}_2.json
+# (at most 8 files come back from a call: this makes 8).
 set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 export WARP_CACHE_PATH="${WARP_CACHE_PATH:-/tmp/warpcache}"
@@ -56,10 +58,17 @@ for k in ${KEEP:-}; do [ -f "$RUN/checkpoints/$k" ] && files="$files run_$NAME/c
 # modules (.cpp/.o) of a cache built on the CPU machine are never read here (-30 % size)
 tar czf "$OUT/warpcache.tgz" --exclude='*.ptx' --exclude='*.cpp' --exclude='*.o' \
   -C "$WARP_CACHE_PATH" . 2>/dev/null
-# shellcheck disable=SC2086
-if [ "${EVAL_EPISODES:-0}" -gt 0 ] && [ -f "$RUN/checkpoints/last.pt" ]; then
+# evaluate_last JSON [eval options...]: last.pt on the GPU, EVAL_EPISODES episodes
+evaluate_last() {
+  local json=$1; shift
   timeout -k 10 "${EVAL_TIMEOUT:-150}" python -m magwarp.cli eval --policy "$RUN/checkpoints/last.pt" \
     --device cuda --episodes "$EVAL_EPISODES" --worlds "$EVAL_EPISODES" --label "$NAME" \
-    --json "$OUT/eval_$NAME.json" ${EVAL_EXTRA:-} 2>&1 | grep -v "$NOISE" | tail -12
+    --json "$json" "$@" 2>&1 | grep -v "$NOISE" | tail -12
+}
+# shellcheck disable=SC2086
+if [ "${EVAL_EPISODES:-0}" -gt 0 ] && [ -f "$RUN/checkpoints/last.pt" ]; then
+  evaluate_last "$OUT/eval_$NAME.json" ${EVAL_EXTRA:-}
+  # a second condition, e.g. the flat stage's training condition "--set adhesion.f0=0"
+  [ -n "${EVAL_EXTRA2:-}" ] && evaluate_last "$OUT/eval_${NAME}_2.json" ${EVAL_EXTRA2}
 fi
 ls -la "$OUT"

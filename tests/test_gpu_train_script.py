@@ -1,0 +1,100 @@
+"""scripts/gpu_train.sh, run with stand-ins for python and nvidia-smi (no GPU needed): what one
+bounded GPU call resumes from, which commands it runs and which files it brings back."""
+
+from __future__ import annotations
+
+import os
+import shutil
+import subprocess
+import tarfile
+import uuid
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+SCRIPT = ROOT / "scripts" / "gpu_train.sh"
+
+# The stand-in python logs its arguments; "train" leaves last.pt holding the next iteration,
+# the checkpoint reader prints that number, "eval" writes its --json file.
+FAKE_PYTHON = r"""#!/usr/bin/env bash
+echo "$*" >> "$CALLS"
+case "$*" in
+  *"-m pip"*) exit 0 ;;
+  *"torch.load"*) cat "${@: -1}" 2>/dev/null || exit 1 ;;
+  *"magwarp.cli train"*)
+    out=""; prev=""
+    for a in "$@"; do [ "$prev" = "--out" ] && out=$a; prev=$a; done
+    mkdir -p "$out/checkpoints"; echo 57 > "$out/checkpoints/last.pt"
+    echo "iteration,phase" > "$out/metrics.csv"; echo "it 56" ;;
+  *"magwarp.cli eval"*)
+    prev=""; for a in "$@"; do [ "$prev" = "--json" ] && echo '{}' > "$a"; prev=$a; done ;;
+esac
+"""
+
+
+@pytest.fixture
+def call(tmp_path):
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir()
+    (bin_dir / "python").write_text(FAKE_PYTHON)
+    (bin_dir / "nvidia-smi").write_text("#!/usr/bin/env bash\necho FAKE GPU\n")
+    for f in bin_dir.iterdir():
+        f.chmod(0o755)
+    name = f"pytest{uuid.uuid4().hex[:8]}"
+    calls = tmp_path / "calls.log"
+
+    def run(cache: Path, **env: str) -> tuple[Path, list[str]]:
+        out = tmp_path / "out"
+        full = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}", "CALLS": str(calls),
+                "OUT": str(out), "NAME": name, "CACHE": str(cache),
+                "WARP_CACHE_PATH": str(tmp_path / "warpcache"), **env}  # fmt: skip
+        subprocess.run(["bash", str(SCRIPT)], cwd=ROOT, env=full, check=True,
+                       capture_output=True, text=True)  # fmt: skip
+        return out, calls.read_text().splitlines()
+
+    run.name = name
+    yield run
+    shutil.rmtree(f"/tmp/run_{name}", ignore_errors=True)
+
+
+def test_fresh_call_trains_the_preset_and_evaluates_two_conditions(call, tmp_path):
+    out, calls = call(tmp_path / "no_cache", EVAL_EPISODES="5", EVAL_EXTRA="--theta 0",
+                      EVAL_EXTRA2="--theta 0 --set adhesion.f0=0")  # fmt: skip
+    assert (out / "iterations.txt").read_text().splitlines() == [
+        f"run {call.name}: starts at iteration 0", f"run {call.name}: ends at iteration 57"]
+    train = [c for c in calls if "magwarp.cli train" in c]
+    assert len(train) == 1 and "--preset gpu" in train[0] and "--resume" not in train[0]
+    evals = [c for c in calls if "magwarp.cli eval" in c]
+    assert len(evals) == 2 and evals[1].endswith("--theta 0 --set adhesion.f0=0")
+    assert "adhesion.f0" not in evals[0]
+    files = {p.name for p in out.iterdir()}
+    assert len(files) <= 8  # what one device call brings back
+    assert {f"eval_{call.name}.json", f"eval_{call.name}_2.json", f"run_{call.name}.tgz",
+            "warpcache.tgz", "iterations.txt"} <= files  # fmt: skip
+
+
+def test_resumed_call_starts_from_the_carried_checkpoint_and_slims_the_cache(call, tmp_path):
+    cache = tmp_path / "cache"
+    run = tmp_path / "carried" / f"run_{call.name}"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "last.pt").write_text("41\n")
+    cache.mkdir()
+    with tarfile.open(cache / f"run_{call.name}.tgz", "w:gz") as tar:
+        tar.add(run, arcname=run.name)
+    kernels = tmp_path / "kernels" / "1.19.0" / "wp_mod"
+    kernels.mkdir(parents=True)
+    for ext in ("sm90.cubin", "sm90.ptx", "cpp", "cpu.o", "meta"):
+        (kernels / f"wp_mod.{ext}").write_text(ext)
+    with tarfile.open(cache / "warpcache.tgz", "w:gz") as tar:
+        tar.add(tmp_path / "kernels", arcname=".")
+    out, calls = call(cache)
+    assert (out / "iterations.txt").read_text().splitlines()[0].endswith("starts at iteration 41")
+    train = [c for c in calls if "magwarp.cli train" in c]
+    assert f"--resume /tmp/run_{call.name}/checkpoints/last.pt" in train[0]
+    assert not any("magwarp.cli eval" in c for c in calls)  # EVAL_EPISODES unset
+    with tarfile.open(out / "warpcache.tgz") as tar:
+        kept = {m.name.rsplit("/", 1)[-1] for m in tar.getmembers() if m.isfile()}
+    assert kept == {"wp_mod.sm90.cubin", "wp_mod.meta"}
+    with tarfile.open(out / f"run_{call.name}.tgz") as tar:
+        assert f"run_{call.name}/checkpoints/last.pt" in tar.getnames()
