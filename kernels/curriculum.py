@@ -30,6 +30,7 @@ def _curriculum_kernel(
     theta_max: float,
     curriculum: int,
     probabilistic: int,
+    flat_adhesion: int,
     theta_out: wp.array(dtype=float),
     p_out: wp.array(dtype=float),
     kappa_out: wp.array(dtype=float),
@@ -43,7 +44,7 @@ def _curriculum_kernel(
     if curriculum != 0:
         ramp = float(wp.max(theta_ramp, 1))
         theta = wp.min(theta_max, wp.max(0.0, theta_max * float(t - flat_end) / ramp))
-        if t <= flat_end:
+        if t <= flat_end and flat_adhesion == 0:
             adhesion_on = 0
         if t < smooth_start:
             smooth_on = 0
@@ -90,6 +91,7 @@ def curriculum_values(
             float(s.theta_max),
             int(bool(s.curriculum)),
             int(bool(s.probabilistic)),
+            int(bool(s.flat_adhesion)),
         ],
         outputs=[theta_out, p_out, kappa_out, adhesion_on_out, smooth_on_out],
         device=iteration.device,

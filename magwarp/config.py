@@ -224,6 +224,10 @@ class CurriculumSettings:
     """False = the paper's 'w/o curriculum' (wall and adhesion from t = 0)."""
     probabilistic: bool = True
     """False = the paper's 'w/o probabilistic adhesion' (Prob_attach = 1)."""
+    flat_adhesion: bool = False
+    """True: the adhesion forces are on in phase 1 too (the floor with the magnets pulling;
+    not the paper's curriculum), so the flat stage trains its magnet timing against a real
+    pull before the wall. docs/curriculum.md."""
 
 
 @dataclass(frozen=True)

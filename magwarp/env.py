@@ -295,6 +295,7 @@ class ClimbEnv:
             p_final=c.p_final, kappa_base=c.kappa_base, kappa_start=c.flat_end,
             smooth_start=c.smooth_start, curriculum=c.curriculum,
             probabilistic=c.probabilistic and cfg.adhesion.mode != "ideal",
+            flat_adhesion=c.flat_adhesion,
         )  # fmt: skip
 
     def _build_sim(self) -> None:

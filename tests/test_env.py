@@ -209,6 +209,17 @@ def test_adhesion_approach_settings_reach_the_kernel_config():
         kernel_cfg(approach_allowance=-1e-3)
 
 
+def test_flat_adhesion_turns_the_forces_on_in_phase_1():
+    from magwarp.config import CurriculumSettings
+
+    for flat_adhesion in (False, True):
+        env = make_env(2, curriculum=CurriculumSettings(flat_adhesion=flat_adhesion))
+        env.set_iteration(0)
+        assert env.buf.adhesion_on.numpy().tolist() == [int(flat_adhesion)] * 2
+        env.set_iteration(1201)  # the paper's phase 2: on either way
+        assert env.buf.adhesion_on.numpy().tolist() == [1, 1]
+
+
 def test_reward_scale_overrides_reach_the_reward_kernel():
     """penalty_k = 0 turns the multiplicative factor into exactly 1; the default is < 1."""
     from magwarp.config import RewardSettings

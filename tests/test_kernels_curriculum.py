@@ -79,6 +79,7 @@ def test_kernel_matches_twin_random():
         S,
         dataclasses.replace(S, curriculum=False),
         dataclasses.replace(S, probabilistic=False),
+        dataclasses.replace(S, flat_adhesion=True),
         CurriculumSchedule(flat_end=50, theta_ramp=300, p_start=350, p_ramp=200, p_final=0.8,
                            kappa_base=0.99, kappa_start=50, smooth_start=40),
     ]  # fmt: skip
@@ -138,3 +139,14 @@ def test_broadcast_scalar():
     dsti = wp.zeros(5, dtype=wp.int32, device=DEV)
     broadcast_scalar(srci, dsti)
     np.testing.assert_array_equal(dsti.numpy(), 3)
+
+
+def test_flat_adhesion_turns_only_the_forces_on_in_phase_1():
+    flat = dataclasses.replace(S, flat_adhesion=True)
+    t = np.array([0, 500, 1200, 1201, 21200, 40000])
+    np.testing.assert_array_equal(adhesion_enabled(t, flat), 1)
+    np.testing.assert_array_equal(adhesion_enabled(t, S), [0, 0, 0, 1, 1, 1])
+    for f in (theta_schedule, prob_attach_schedule, kappa_schedule, smoothness_enabled):
+        np.testing.assert_allclose(f(t, flat), f(t, S))
+    assert curriculum_phase(t, flat).tolist() == curriculum_phase(t, S).tolist()
+    assert Values()(0, flat)[3] == 1 and Values()(0, S)[3] == 0

@@ -25,6 +25,9 @@ class CurriculumSchedule:
     ``curriculum=False`` is the paper's "w/o curriculum" ablation (theta = theta_max,
     adhesion and smoothness on from t = 0, same p and kappa schedules);
     ``probabilistic=False`` is "w/o probabilistic adhesion" (Prob_attach = 1 always).
+    ``flat_adhesion=True`` keeps the adhesion forces on in phase 1 as well (the floor with the
+    magnets pulling; not the paper's curriculum), so a flat stage meets the pull of its own
+    magnet commands before the wall.
     """
 
     flat_end: int = 1200
@@ -38,6 +41,7 @@ class CurriculumSchedule:
     theta_max: float = math.pi / 2
     curriculum: bool = True
     probabilistic: bool = True
+    flat_adhesion: bool = False
 
 
 def _out(x: np.ndarray):
@@ -71,9 +75,10 @@ def kappa_schedule(t, s: CurriculumSchedule):
 
 
 def adhesion_enabled(t, s: CurriculumSchedule):
-    """1 where adhesion forces are applied: t > flat_end (always 1 without curriculum)."""
+    """1 where adhesion forces are applied: t > flat_end (always 1 without curriculum or with
+    ``flat_adhesion``)."""
     t = np.asarray(t)
-    if not s.curriculum:
+    if not s.curriculum or s.flat_adhesion:
         return _out(np.ones(t.shape, dtype=np.int32))
     return _out((t > s.flat_end).astype(np.int32))
 
