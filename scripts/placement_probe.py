@@ -13,10 +13,7 @@ estimator's outputs), which tells whether the estimator's contact gate causes th
 
 from __future__ import annotations
 
-import argparse
-import json
 import sys
-from pathlib import Path
 from typing import Any
 
 
@@ -44,18 +41,18 @@ def probe(
     controller.bind(env)
     set_condition(env, 90.0, p_attach)
     env.reset()
-    failed0 = wp.to_torch(env.adhesion.draw_ok).clone() == 0
+    failed0 = (wp.to_torch(env.adhesion.draw_ok) == 0).cpu()
     n_failed = failed0.sum(1)
-    fell = torch.zeros(worlds, dtype=torch.bool)
+    fell = torch.zeros(worlds, dtype=torch.bool, device=env.fell.device)
     with torch.inference_mode():
         for _ in range(env.max_episode_steps):
             actions, contact_prob, *rest = controller.act(env)
             env.step(actions, contact_prob=contact_prob if contact == "estimator" else None,
                      feedforward=rest[0] if rest else None)  # fmt: skip
-            fell |= (env.fell != 0).cpu()
-    n_failed, failed0 = n_failed.cpu(), failed0.cpu()
+            fell |= env.fell != 0
+    fell = fell.cpu()  # the one host read
     by_count = {}
-    for n in range(5):
+    for n in range(len(LEG_NAMES) + 1):
         group = n_failed == n
         by_count[str(n)] = {"episodes": int(group.sum()), "fell": int((fell & group).sum())}
     by_foot = {}
@@ -67,36 +64,38 @@ def probe(
             "by_failed_placement_draws": by_count, "by_single_failed_foot": by_foot}  # fmt: skip
 
 
+def summary(res: dict[str, Any]) -> str:
+    """The report as lines for the terminal."""
+    lines = [f"{res['fell']} of {res['worlds']} fell within {res['horizon_s']:g} s "
+             f"(contact: {res['contact']})"]  # fmt: skip
+    for n, g in res["by_failed_placement_draws"].items():
+        lines.append(f"  {n} failed placement draws: {g['fell']} of {g['episodes']} fell")
+    for foot, g in res["by_single_failed_foot"].items():
+        lines.append(f"  only {foot} failed: {g['fell']} of {g['episodes']} fell")
+    return "\n".join(lines)
+
+
 def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    from magwarp import scripting
+
+    ap = scripting.OneLineParser(prog="placement_probe", description=__doc__.splitlines()[0])
     ap.add_argument("--policy", default="pretrained")
     ap.add_argument("--worlds", type=int, default=200)
     ap.add_argument("--p-attach", type=float, default=0.85)
     ap.add_argument("--horizon", type=float, default=2.0)
     ap.add_argument("--contact", choices=("estimator", "sim"), default="estimator")
     ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--json", type=Path, default=None)
-    args = ap.parse_args(argv)
-    if args.worlds < 1 or not 0.0 <= args.p_attach <= 1.0 or args.horizon <= 0.0:
-        print("placement_probe: need --worlds >= 1, --p-attach in [0, 1], --horizon > 0",
-              file=sys.stderr)  # fmt: skip
-        return 2
-    from magwarp.errors import MagwarpError
+    ap.add_argument("--json", default=None)
+    a = scripting.parse_or_exit_code(ap, argv)
+    if isinstance(a, int):
+        return a
 
-    try:
-        res = probe(args.policy, args.worlds, args.p_attach, args.horizon, args.contact, args.seed)
-    except MagwarpError as e:
-        print(f"placement_probe: {e}", file=sys.stderr)
-        return 2
-    print(f"{res['fell']} of {res['worlds']} fell within {res['horizon_s']:g} s "
-          f"(contact: {res['contact']})")  # fmt: skip
-    for n, g in res["by_failed_placement_draws"].items():
-        print(f"  {n} failed placement draws: {g['fell']} of {g['episodes']} fell")
-    for foot, g in res["by_single_failed_foot"].items():
-        print(f"  only {foot} failed: {g['fell']} of {g['episodes']} fell")
-    if args.json is not None:
-        args.json.write_text(json.dumps(res, indent=2) + "\n")
-    return 0
+    def work() -> dict[str, Any]:
+        if a.worlds < 1 or not 0.0 <= a.p_attach <= 1.0 or a.horizon <= 0.0:
+            raise ValueError("need --worlds >= 1, --p-attach in [0, 1], --horizon > 0")
+        return probe(a.policy, a.worlds, a.p_attach, a.horizon, a.contact, a.seed)
+
+    return scripting.report_or_exit_code(ap.prog, work, a.json, summary)
 
 
 if __name__ == "__main__":

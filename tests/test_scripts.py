@@ -8,6 +8,7 @@ import tarfile
 from pathlib import Path
 
 import pytest
+from conftest import load_script
 
 SCRIPT = Path(__file__).resolve().parents[1] / "scripts" / "branch_run.sh"
 
@@ -58,13 +59,7 @@ def test_branch_bad_input_exit_2(tmp_path, which):
 
 
 def _placement_probe():
-    import importlib.util
-
-    path = Path(__file__).resolve().parents[1] / "scripts" / "placement_probe.py"
-    spec = importlib.util.spec_from_file_location("placement_probe", path)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+    return load_script("placement_probe")
 
 
 @pytest.mark.parametrize("contact", ["estimator", "sim"])

@@ -114,12 +114,11 @@ def main(argv: list[str] | None = None) -> int:
           f"({r['terminations']['fell']} fell, {r['terminations']['stuck']} stuck of "
           f"{r['episodes']}), vel RMSE {rmse['mean']:.4f} +- {rmse['std']:.4f}, retention "
           f"{100 * r['retention']['mean']:.2f} %, {doc['wall_s']:.0f} s")  # fmt: skip
-    gain = ", ".join(f"{k} {'-' if v is None else f'{v:.2f}'}"
-                     for k, v in r["tracking"]["gain"].items())  # fmt: skip
-    print(f"  tracking gain {gain}; speed {r['tracking']['speed']['mean']:.3f} m/s for "
-          f"commands of {r['tracking']['command_speed']['mean']:.3f} m/s")  # fmt: skip
+    from magwarp.evaluation.report import diagnostic_lines, write_json
+
+    for line in diagnostic_lines({"results": [r]}):
+        print(f"  {line}")
     if args.json:
-        from magwarp.evaluation.report import write_json
 
         write_json(doc, args.json)
     return 0
