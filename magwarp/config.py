@@ -170,6 +170,9 @@ class RewardSettings:
     """[s^2/rad^2] R_av width; None = the variant's (default 16)."""
     fs_scale: float | None = None
     """[s^2/m^2] R_fs (foot slip) scale; None = the variant's (default 10)."""
+    jp_moving: float | None = None
+    """[1/rad^2] R_jp's alpha under a moving command; None = the variant's (0.75). Longer
+    strides leave the nominal pose further, so this weight sets how fast a walk pays."""
     penalty_k: float | None = None
     """k of the factor exp(-k sum penalties); None = the variant's (0.2, the paper's)."""
 
@@ -197,7 +200,9 @@ class RewardSettings:
             value = getattr(self, name)
             if value is None:
                 continue
-            zero_ok = name == "penalty_k"  # 0 = no penalties at all; a zero scale or width is not
+            # penalty_k 0 = no penalties at all, jp_moving 0 = no pose penalty while moving; a
+            # zero scale or width is not a setting
+            zero_ok = name in ("penalty_k", "jp_moving")
             if not math.isfinite(value) or value < 0.0 or (value == 0.0 and not zero_ok):
                 bound = ">= 0" if zero_ok else "> 0"
                 raise ConfigError(f"env.reward.{name} must be finite and {bound}, got {value}")
@@ -206,7 +211,7 @@ class RewardSettings:
 
 
 REWARD_SCALE_OVERRIDES: tuple[str, ...] = (
-    "lv_scale", "lv_k", "av_scale", "av_k", "fs_scale", "penalty_k",
+    "lv_scale", "lv_k", "av_scale", "av_k", "fs_scale", "jp_moving", "penalty_k",
 )
 """RewardSettings fields that replace the RewardParams field of the same name when set."""
 

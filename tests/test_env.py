@@ -233,6 +233,25 @@ def test_reward_scale_overrides_reach_the_reward_kernel():
     assert np.all(factors[None] < 1.0)
 
 
+def test_jp_moving_override_scales_the_posture_term_under_walking_commands():
+    """Under moving commands R_jp is alpha_jp |q - q_nom|^2 with alpha = jp_moving: 0 gives
+    exactly 0, and the same rollout with half the weight gives half the term."""
+    from magwarp.config import RewardSettings
+    from magwarp.kernels.reference.rewards import TERM_INDEX
+
+    jp = {}
+    for alpha in (0.75, 0.375, 0.0):
+        env = make_env(2, theta_deg=0.0, p_attach=1.0, commands=CommandSettings(
+            standing_fraction=0.0), reward=RewardSettings(jp_moving=alpha))  # fmt: skip
+        actions = hold_actions(env, 1.0)
+        actions[:, :12] = 0.4  # a pose away from q_nom
+        run(env, actions, 0.2)
+        jp[alpha] = env.terms.numpy()[:, TERM_INDEX["jp"]].copy()
+    assert np.all(jp[0.75] > 1e-3)
+    np.testing.assert_array_equal(jp[0.0], 0.0)
+    np.testing.assert_allclose(jp[0.375], 0.5 * jp[0.75], rtol=1e-5)
+
+
 @pytest.mark.parametrize("min_release", [0.0, 0.1])
 def test_magnet_blips_escape_the_stuck_rule_only_without_a_minimum_release(min_release):
     """On the wall under a walking command, one foot's magnet is switched off for one

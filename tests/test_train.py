@@ -317,17 +317,21 @@ def test_reward_scale_overrides_replace_only_their_field():
     from magwarp.kernels.reference.rewards import RewardParams
 
     _, cfg = resolve_config(TrainOptions(preset="gpu", overrides=(
-        "env.reward.lv_k=5", "env.reward.penalty_k=0.1", "env.reward.lv_scale=6")))  # fmt: skip
+        "env.reward.lv_k=5", "env.reward.penalty_k=0.1", "env.reward.lv_scale=6",
+        "env.reward.jp_moving=0.25")))  # fmt: skip
     got, default = cfg.env.reward.params(), RewardParams.default()
     assert got.lv_k == 5.0 and got.penalty_k == 0.1 and got.lv_scale == 6.0
+    assert got.jp_moving == 0.25 and got.jp_standing == default.jp_standing
     changed = {k for k, v in got.as_dict().items() if v != default.as_dict()[k]}
-    assert changed == {"lv_k", "penalty_k", "lv_scale"}
+    assert changed == {"lv_k", "penalty_k", "lv_scale", "jp_moving"}
     literal = dataclasses.replace(cfg.env.reward, variant="literal").params()
     assert literal.lv_k == 5.0 and literal.av_k == RewardParams.literal().av_k
-    zero = resolve_config(TrainOptions(preset="smoke", overrides=("env.reward.penalty_k=0",)))
+    zero = resolve_config(TrainOptions(preset="smoke", overrides=(
+        "env.reward.penalty_k=0", "env.reward.jp_moving=0")))  # fmt: skip
     assert zero[1].env.reward.params().penalty_k == 0.0
+    assert zero[1].env.reward.params().jp_moving == 0.0
     for bad in ("env.reward.lv_k=0", "env.reward.av_k=-1", "env.reward.fs_scale=nan",
-                "env.reward.av_scale=inf",
+                "env.reward.av_scale=inf", "env.reward.jp_moving=-1",
                 "env.reward.penalty_k=-0.1"):  # fmt: skip
         with pytest.raises(ConfigError, match=bad.split("=")[0].removeprefix("env.")):
             resolve_config(TrainOptions(preset="smoke", overrides=(bad,)))
