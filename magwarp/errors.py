@@ -13,3 +13,25 @@ class ConfigError(MagwarpError):
 
 class DeviceError(MagwarpError):
     """A requested device that this machine does not have."""
+
+
+class MissingExtraError(MagwarpError, ImportError):
+    """An optional dependency (one of the package's pip extras) that is not installed.
+
+    Also an ImportError, so that code which guards an optional import keeps working."""
+
+
+def require_extra(extra: str, what: str, *modules: str) -> None:
+    """Import ``modules``; if one is missing, raise MissingExtraError naming ``extra``."""
+    import importlib
+
+    missing = []
+    for name in modules:
+        try:
+            importlib.import_module(name)
+        except ImportError:
+            missing.append(name)
+    if missing:
+        raise MissingExtraError(
+            f"{what} needs {', '.join(missing)}, not installed here: pip install 'magwarp[{extra}]'"
+        )

@@ -130,6 +130,23 @@ def test_bad_input_is_one_line_with_exit_2(args, needle, capsys):
     assert needle in err[0]
 
 
+def test_mpc_without_its_extra_is_one_line_with_exit_2(monkeypatch, capsys):
+    """qpsolvers missing (None in sys.modules blocks its import): the MPC names the extra."""
+    import sys
+
+    from magwarp.errors import MissingExtraError, require_extra
+
+    monkeypatch.setitem(sys.modules, "qpsolvers", None)
+    with pytest.raises(MissingExtraError, match=r"qpsolvers.*magwarp\[mpc\]") as info:
+        require_extra("mpc", "the MPC baseline", "numpy", "qpsolvers")
+    assert isinstance(info.value, ImportError) and "numpy" not in str(info.value)
+    with pytest.raises(SystemExit) as exc:
+        _main(["eval", "--controller", "mpc", "--episodes", "1", "--horizon", "0.1"])
+    assert exc.value.code == 2
+    err = [line for line in capsys.readouterr().err.strip().splitlines() if "CUDA" not in line]
+    assert len(err) == 1 and "pip install 'magwarp[mpc]'" in err[0], err
+
+
 def test_option_checks_without_the_env():
     validate(EvalOptions(controller="hold"))
     with pytest.raises(MagwarpError, match="--worlds"):

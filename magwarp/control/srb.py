@@ -31,9 +31,18 @@ import warnings
 from dataclasses import dataclass
 
 import numpy as np
-import scipy.sparse as sp
 
 from magwarp.control.kinematics import rot_z, skew
+from magwarp.errors import require_extra
+
+MPC_MODULES = ("scipy.sparse", "qpsolvers", "osqp")
+"""What the MPC needs beyond the core install (the ``mpc`` extra)."""
+
+try:
+    import scipy.sparse as sp
+except ImportError:  # a MissingExtraError names the extra (one line from the CLI)
+    require_extra("mpc", "the MPC baseline", *MPC_MODULES)
+    raise
 
 NX = 12
 """State size without the affine 1."""
@@ -126,6 +135,7 @@ class SRBMPC:
     """The QPs of W worlds with a fixed sparsity pattern, solved one world at a time."""
 
     def __init__(self, params: SRBParams, num_worlds: int):
+        require_extra("mpc", "the MPC baseline", *MPC_MODULES)  # qpsolvers is imported late
         self.p = params
         self.W = W = int(num_worlds)
         N = params.horizon
