@@ -236,8 +236,9 @@ def test_reward_scale_overrides_reach_the_reward_kernel():
 def test_jp_moving_override_scales_the_posture_term_under_walking_commands():
     """Under moving commands R_jp is alpha_jp |q - q_nom|^2 with alpha = jp_moving: 0 gives
     exactly 0, and the same rollout with half the weight gives half the term."""
-    from magwarp.config import RewardSettings
     from magwarp.kernels.reference.rewards import TERM_INDEX
+
+    from magwarp.config import RewardSettings
 
     jp = {}
     for alpha in (0.75, 0.375, 0.0):
