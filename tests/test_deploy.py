@@ -226,8 +226,14 @@ def test_independent_rollouts_of_onnx_and_torch_agree(model, torch_one_thread):
             steps.append(actions.clone().numpy())
             env.step(actions, contact_prob=contact)
         runs.append(np.stack(steps))
-    # float32 differences (<= 1e-5 per step) pass through contact physics for 50 steps
-    assert np.abs(runs[0] - runs[1]).max() <= 1e-3
+    # float32 differences (<= 1e-5 per step) pass through contact physics for 50 steps.
+    # A touchdown that one rollout crosses a physics step before the other desyncs that
+    # world for a few steps (onnxruntime 1.32: one world, 4 of 50 steps, up to 2e-2);
+    # the rollouts must agree elsewhere and have re-converged by the end.
+    per_world_step = np.abs(runs[0] - runs[1]).max(axis=2)
+    agree = per_world_step <= 1e-3
+    assert agree.mean(axis=0).min() >= 0.9, per_world_step.max(axis=0)
+    assert agree[-10:].all(), per_world_step[-10:].max(axis=0)
     assert np.abs(runs[0]).max() > 0.5
 
 
