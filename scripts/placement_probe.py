@@ -1,7 +1,7 @@
 """Diagnostic: which episode starts end in a fall, and does the estimator's contact gate matter?
 
     python scripts/placement_probe.py --policy pretrained --worlds 200 --p-attach 0.85 \\
-        --horizon 2 [--contact estimator|sim] [--seed 0] [--json out.json]
+        --horizon 2 [--contact estimator|sim] [--seed 0] [--set KEY=VALUE] [--json out.json]
 
 Runs one batch of ``--worlds`` episodes of a policy on the wall in the evaluation's env
 (``magwarp eval``'s settings and seed) for ``--horizon`` seconds, and counts the falls
@@ -9,6 +9,10 @@ grouped by how many feet failed their placement draw at the start and, for the s
 with one failed foot, by which foot failed. ``--contact sim`` hands the adhesion model
 the simulator's contact flag in place of the estimator's c~ (the policy still sees its
 estimator's outputs), which tells whether the estimator's contact gate causes the falls.
+It also reports when each fall came and which leg the gait clock had in its swing window
+then, and, for the starts with one failed foot, when that foot first attached (its
+redraw at a later touchdown). ``--set`` overrides the evaluation env as in ``magwarp
+eval`` (``--set sim.settle_steps=10``).
 """
 
 from __future__ import annotations
@@ -18,11 +22,20 @@ from typing import Any
 
 
 def probe(
-    policy: str, worlds: int, p_attach: float, horizon_s: float, contact: str, seed: int = 0
+    policy: str,
+    worlds: int,
+    p_attach: float,
+    horizon_s: float,
+    contact: str,
+    seed: int = 0,
+    overrides: tuple[str, ...] = (),
 ) -> dict[str, Any]:
-    """Falls of one batch, by failed placement draws and by the single failed foot."""
+    """Falls of one batch, by failed placement draws, by the single failed foot and by the
+    leg in swing when they came; the single failed foot's first attachment."""
+    import numpy as np
     import torch
     import warp as wp
+    from magwarp.kernels.reference.magnets import clock_swing_f32
 
     from magwarp.env import ClimbEnv
     from magwarp.evaluation.runner import (
@@ -34,7 +47,8 @@ def probe(
     from magwarp.robot import LEG_NAMES
 
     opts = EvalOptions(episodes=worlds, worlds=worlds, horizon_s=horizon_s,
-                       p_attach=(p_attach,), device="cpu", policy=policy, seed=seed)  # fmt: skip
+                       p_attach=(p_attach,), device="cpu", policy=policy, seed=seed,
+                       overrides=tuple(overrides))  # fmt: skip
     controller = make_controller(None, policy)
     cfg = eval_env_config(controller.base_env_config(), opts, controller.standing, 90.0, p_attach)
     env = ClimbEnv(cfg)
@@ -43,14 +57,28 @@ def probe(
     env.reset()
     failed0 = (wp.to_torch(env.adhesion.draw_ok) == 0).cpu()
     n_failed = failed0.sum(1)
-    fell = torch.zeros(worlds, dtype=torch.bool, device=env.fell.device)
+    attached = wp.to_torch(env.adhesion.attached)
+    never = env.max_episode_steps  # step counters, on the device until the end
+    fell_step = torch.full((worlds,), never, dtype=torch.int64, device=attached.device)
+    attach_step = torch.full((worlds, len(LEG_NAMES)), never, dtype=torch.int64,
+                             device=attached.device)  # fmt: skip
     with torch.inference_mode():
-        for _ in range(env.max_episode_steps):
+        for k in range(env.max_episode_steps):
             actions, contact_prob, *rest = controller.act(env)
             env.step(actions, contact_prob=contact_prob if contact == "estimator" else None,
                      feedforward=rest[0] if rest else None)  # fmt: skip
-            fell |= env.fell != 0
-    fell = fell.cpu()  # the one host read
+            fell_now = (env.fell != 0) & (fell_step == never)
+            fell_step = torch.where(fell_now, torch.full_like(fell_step, k + 1), fell_step)
+            # a fallen world is reset (placed anew): only its first episode counts
+            live = (fell_step == never).unsqueeze(1) & (attached != 0) & (attach_step == never)
+            attach_step = torch.where(live, torch.full_like(attach_step, k + 1), attach_step)
+    fell_step, attach_step = fell_step.cpu(), attach_step.cpu()  # the one host read
+    fell = fell_step < never
+    dt = float(env.control_dt)
+    fell_t = fell_step[fell].double().numpy() * dt
+    swing = clock_swing_f32(fell_t.astype(np.float32))  # (falls, 4): the leg in swing then
+    by_swing = {name: int(swing[:, j].sum()) for j, name in enumerate(LEG_NAMES)}
+    by_swing["none"] = int((~swing.any(axis=1)).sum())
     by_count = {}
     for n in range(len(LEG_NAMES) + 1):
         group = n_failed == n
@@ -58,9 +86,16 @@ def probe(
     by_foot = {}
     for j, name in enumerate(LEG_NAMES):
         only = (n_failed == 1) & failed0[:, j]
-        by_foot[name] = {"episodes": int(only.sum()), "fell": int((fell & only).sum())}
+        first = attach_step[only, j]
+        redrawn = first[first < never].double().numpy() * dt
+        by_foot[name] = {"episodes": int(only.sum()), "fell": int((fell & only).sum()),
+                         "attached_later": int(redrawn.size),
+                         "median_first_attach_s": round(float(np.median(redrawn)), 3)
+                         if redrawn.size else None}  # fmt: skip
     return {"policy": policy, "worlds": worlds, "p_attach": p_attach, "horizon_s": horizon_s,
-            "contact": contact, "seed": seed, "fell": int(fell.sum()),
+            "contact": contact, "seed": seed, "overrides": list(overrides),
+            "fell": int(fell.sum()), "fall_times_s": sorted(round(float(t), 3) for t in fell_t),
+            "falls_by_leg_in_swing": by_swing,
             "by_failed_placement_draws": by_count, "by_single_failed_foot": by_foot}  # fmt: skip
 
 
@@ -71,7 +106,11 @@ def summary(res: dict[str, Any]) -> str:
     for n, g in res["by_failed_placement_draws"].items():
         lines.append(f"  {n} failed placement draws: {g['fell']} of {g['episodes']} fell")
     for foot, g in res["by_single_failed_foot"].items():
-        lines.append(f"  only {foot} failed: {g['fell']} of {g['episodes']} fell")
+        when = g["median_first_attach_s"]
+        later = f", attached later in {g['attached_later']} (median {when} s)" if when else ""
+        lines.append(f"  only {foot} failed: {g['fell']} of {g['episodes']} fell{later}")
+    swing = ", ".join(f"{leg} {n}" for leg, n in res["falls_by_leg_in_swing"].items())
+    lines.append(f"  falls by the leg in its swing window then: {swing}")
     return "\n".join(lines)
 
 
@@ -85,6 +124,7 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--horizon", type=float, default=2.0)
     ap.add_argument("--contact", choices=("estimator", "sim"), default="estimator")
     ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--set", dest="overrides", action="append", default=[], metavar="KEY=VALUE")
     ap.add_argument("--json", default=None)
     a = scripting.parse_or_exit_code(ap, argv)
     if isinstance(a, int):
@@ -93,7 +133,9 @@ def main(argv: list[str] | None = None) -> int:
     def work() -> dict[str, Any]:
         if a.worlds < 1 or not 0.0 <= a.p_attach <= 1.0 or a.horizon <= 0.0:
             raise ValueError("need --worlds >= 1, --p-attach in [0, 1], --horizon > 0")
-        return probe(a.policy, a.worlds, a.p_attach, a.horizon, a.contact, a.seed)
+        return probe(
+            a.policy, a.worlds, a.p_attach, a.horizon, a.contact, a.seed, tuple(a.overrides)
+        )
 
     return scripting.report_or_exit_code(ap.prog, work, a.json, summary)
 

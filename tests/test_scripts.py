@@ -69,6 +69,9 @@ def test_placement_probe_groups_the_starts_by_failed_draws(contact):
     # p_attach 0: every foot fails its placement draw, and no magnet holds the robot
     assert none["by_failed_placement_draws"]["4"] == {"episodes": 4, "fell": 4}
     assert none["fell"] == 4
+    assert len(none["fall_times_s"]) == 4 and min(none["fall_times_s"]) > 0.0
+    assert max(none["fall_times_s"]) <= 0.3 + 1e-6
+    assert sum(none["falls_by_leg_in_swing"].values()) == 4
     all_ok = mod.probe("pretrained", 4, 1.0, 0.1, contact)
     assert all_ok["by_failed_placement_draws"]["0"]["episodes"] == 4
     assert all(g["episodes"] == 0 for g in all_ok["by_single_failed_foot"].values())
@@ -77,3 +80,19 @@ def test_placement_probe_groups_the_starts_by_failed_draws(contact):
 def test_placement_probe_bad_input_exit_2(capsys):
     assert _placement_probe().main(["--worlds", "0"]) == 2
     assert "placement_probe:" in capsys.readouterr().err
+    assert _placement_probe().main(["--worlds", "2", "--set", "sim.no_such_key=1"]) == 2
+    err = capsys.readouterr().err
+    assert "placement_probe:" in err and len(err.strip().splitlines()) == 1
+
+
+def test_placement_probe_times_the_single_failed_foots_redraw(tmp_path):
+    mod = _placement_probe()
+    res = mod.probe("pretrained", 16, 0.7, 1.0, "estimator", overrides=("sim.settle_steps=2",))
+    assert res["overrides"] == ["sim.settle_steps=2"]
+    singles = res["by_single_failed_foot"].values()
+    assert sum(g["episodes"] for g in singles) > 0  # 16 starts at 0.7: ~6 with one failure
+    for g in singles:
+        assert 0 <= g["attached_later"] <= g["episodes"]
+        when = g["median_first_attach_s"]
+        assert (when is None) == (g["attached_later"] == 0)
+        assert when is None or 0.0 < when <= 1.0
