@@ -9,9 +9,12 @@ reward still judges the policy's command.
 ``hold_for_support`` edits the learner's magnet target (``env.observations.
 magnet_target_hold``): a swing leg's target stays ON while fewer than ``min_support`` of
 the other legs are attached, so a failed draw makes the gait wait instead of leaving the
-robot on two feet.
+robot on two feet. ``hold_swing_for_support`` applies the same wait to the reward's gait
+terms (``env.reward.swing_hold``): it hands the reward kernel a phase in which such a leg is
+in stance (half a cycle on), so R_g and R_fh ask it to stay down instead of lifting off.
 
-Twins: ``magwarp.kernels.reference.magnets.forced_release_ref`` and ``hold_for_support_ref``.
+Twins: ``magwarp.kernels.reference.magnets.forced_release_ref``, ``hold_for_support_ref``
+and ``hold_swing_for_support_ref``.
 """
 
 from __future__ import annotations
@@ -20,8 +23,9 @@ import warp as wp
 
 from .observations import _in_swing_window, _leg_phase
 from .reference.observations import GAIT_PERIOD
+from .rewards import _in_swing
 
-__all__ = ["forced_release", "hold_for_support"]
+__all__ = ["forced_release", "hold_for_support", "hold_swing_for_support"]
 
 
 @wp.kernel
@@ -114,4 +118,50 @@ def hold_for_support(
         inputs=[target, support, int(min_support)],
         outputs=[held],
         device=target.device,
+    )
+
+
+@wp.kernel
+def _hold_swing_kernel(
+    phase: wp.array2d[wp.float32],
+    support: wp.array2d[wp.int32],
+    min_support: int,
+    held: wp.array2d[wp.float32],
+):
+    w, leg = wp.tid()
+    phi = phase[w, leg]
+    if _in_swing(phi, 0, 0) != 0:
+        n = wp.int32(0)
+        for j in range(4):
+            if j != leg and support[w, j] != 0:
+                n += 1
+        if n < min_support:
+            phi = phi + wp.float32(3.14159265358979)
+    held[w, leg] = phi
+
+
+def hold_swing_for_support(
+    phase: wp.array,
+    support: wp.array,
+    held: wp.array,
+    min_support: int = 3,
+) -> None:
+    """The gait phase as the reward should judge it while support is missing.
+
+    A leg in its swing window (phase mod 2 pi in (0, pi/2), the reward kernel's test) whose
+    other three legs have fewer than ``min_support`` feet attached gets its phase moved on
+    by pi, into stance; every other entry is copied.
+
+    Args:
+        phase: (W, 4) float32 gait phase phi_i [rad] (RR, FR, RL, FL), any real.
+        support: (W, 4) int32, non-zero = that leg's foot is attached.
+        held: (W, 4) float32 output; may be ``phase`` itself.
+        min_support: how many of the other three legs must be attached for a swing to stand.
+    """
+    wp.launch(
+        _hold_swing_kernel,
+        dim=phase.shape,
+        inputs=[phase, support, int(min_support)],
+        outputs=[held],
+        device=phase.device,
     )

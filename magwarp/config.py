@@ -175,6 +175,11 @@ class RewardSettings:
     strides leave the nominal pose further, so this weight sets how fast a walk pays."""
     penalty_k: float | None = None
     """k of the factor exp(-k sum penalties); None = the variant's (0.2, the paper's)."""
+    swing_hold: bool = False
+    """Judge a leg's swing window as stance in R_g, R_fh, R_fc and R_am while any other leg
+    is unattached (by the privileged attachment, a reset's draws included): the reward's
+    gait waits for three-leg support, as the magnet target does with
+    env.observations.magnet_target_hold. Off: the clock's windows alone."""
 
     def params(self) -> RewardParams:
         """The kernels' ``RewardParams`` of these settings (ConfigError on a bad value)."""

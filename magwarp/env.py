@@ -154,6 +154,7 @@ class StepBuffers:
         m["q"], m["qd"], m["qdd"] = z((W, 12)), z((W, 12)), z((W, 12))
         self.meas = m
         self.phase = z((W, 4))
+        self.reward_phase = z((W, 4))  # the phase R_g/R_fh judge (env.reward.swing_hold)
         self.swing = z((W, 4), wp.int32)
         self.command = z(W, wp.vec3)
         self.ep_time = z(W)
@@ -624,9 +625,13 @@ class ClimbEnv:
         kst.estimate_torque(b.target_applied, b.meas["q"], b.meas["qd"], b.kp_abs, b.kd_abs,
                             b.feedforward, self.robot.actuator.effort_limit, b.tau)  # fmt: skip
         m = b.meas
+        phase = b.phase
+        if self.cfg.reward.swing_hold:
+            kmag.hold_swing_for_support(b.phase, self.adhesion.attached, b.reward_phase)
+            phase = b.reward_phase
         krew.compute_rewards(
             self.reward_params, m["base_lin_vel_h"], m["base_ang_vel_h"], m["base_up"],
-            b.command, b.phase, m["foot_z"], m["foot_vel"], self.adhesion.contact, m["q"],
+            b.command, phase, m["foot_z"], m["foot_vel"], self.adhesion.contact, m["q"],
             self._nominal_q, m["qd"], m["qdd"], b.tau, b.act, b.act_prev, b.act_prev2,
             b.magnet, b.sched_kappa, b.sched_smooth_on, b.terms, b.factor, b.reward,
         )  # fmt: skip

@@ -389,6 +389,35 @@ def test_held_magnet_target_waits_for_support_and_is_the_clock_when_every_foot_h
         assert seen_hold == (p_attach < 1.0)
 
 
+def test_swing_hold_judges_a_swing_as_stance_without_support_and_changes_nothing_with_it():
+    """``env.reward.swing_hold``: with every draw failed (p_attach 0) no leg has support, so
+    no leg is in swing for the reward and R_fh is its full weight at every step; without
+    the hold the swing windows ask for lifted feet. With every draw successful the terms
+    are those of the run without the hold, to the bit."""
+    from magwarp.kernels.reference.rewards import TERM_INDEX
+
+    from magwarp.config import RewardSettings
+
+    walk = CommandSettings(standing_fraction=0.0)
+    fh = TERM_INDEX["fh"]
+    fh_scale = np.float32(RewardSettings().params().fh_scale)
+    terms = {}
+    for p_attach in (0.0, 1.0):
+        for hold in (True, False):
+            env = make_env(8, theta_deg=90.0, p_attach=p_attach, commands=walk,
+                           reward=RewardSettings(swing_hold=hold))  # fmt: skip
+            env.reset()
+            on = hold_actions(env, 1.0)
+            rows = []
+            for _ in range(round(0.4 / env.control_dt)):  # FL's and RL's swing windows
+                env.step(on)
+                rows.append(env.terms.clone().numpy())
+            terms[p_attach, hold] = np.stack(rows)
+    np.testing.assert_array_equal(terms[0.0, True][..., fh], fh_scale)
+    assert (terms[0.0, False][..., fh] < fh_scale).any()
+    np.testing.assert_array_equal(terms[1.0, True], terms[1.0, False])
+
+
 def test_settle_steps_hold_the_nominal_pose_at_an_episode_start_and_pass_the_magnets():
     """``env.sim.settle_steps``: the first control step of every episode drives the PD
     targets to the nominal pose whatever the joint actions; later steps follow them, the

@@ -1,17 +1,20 @@
-"""Forced magnet release: the Warp kernel against its NumPy twin (random inputs, CPU)."""
+"""Magnet training aids (forced release, held target, held swing): the Warp kernels
+against their NumPy twins (random inputs, CPU)."""
 
 from __future__ import annotations
 
 import numpy as np
 import pytest
 import warp as wp
-from magwarp.kernels.magnets import forced_release, hold_for_support
+from magwarp.kernels.magnets import forced_release, hold_for_support, hold_swing_for_support
 from magwarp.kernels.reference.magnets import (
     clock_swing_f32,
     forced_release_ref,
     hold_for_support_ref,
+    hold_swing_for_support_ref,
 )
 from magwarp.kernels.reference.observations import GAIT_PERIOD, gait_phase, in_swing
+from magwarp.kernels.reference.rewards import RewardParams, r_foot_height, r_gait, swing_mask
 
 wp.config.quiet = True
 
@@ -91,3 +94,48 @@ def test_hold_for_support_keeps_the_swing_leg_on_when_a_stance_foot_failed():
     support = np.array([[1, 1, 1, 0], [1, 0, 1, 1], [1, 1, 1, 1]], dtype=np.int32)
     want = hold_for_support_ref(target, support)
     assert want.tolist() == [[1, 1, 1, 0], [1, 1, 1, 1], [1, 1, 1, 0]]
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("min_support", [3, 2])
+def test_hold_swing_for_support_matches_its_twin_on_random_inputs(seed, min_support):
+    rng = np.random.default_rng(seed)
+    W = 300
+    phase = rng.uniform(-20.0, 20.0, (W, 4)).astype(np.float32)
+    support = (rng.random((W, 4)) < 0.8).astype(np.int32) * rng.integers(1, 3, (W, 4))
+    want = hold_swing_for_support_ref(phase, support, min_support)
+    pw = wp.array(phase, dtype=wp.float32, device="cpu")
+    out = wp.zeros((W, 4), dtype=wp.float32, device="cpu")
+    sw = wp.array(support, dtype=wp.int32, device="cpu")
+    hold_swing_for_support(pw, sw, out, min_support)
+    np.testing.assert_array_equal(out.numpy(), want)
+    hold_swing_for_support(pw, sw, pw, min_support)  # in place gives the same
+    np.testing.assert_array_equal(pw.numpy(), want)
+    # the meaning, through the reward's own swing test: a swing leg leaves its window iff
+    # fewer than min_support of the others hold; stance legs and the rest are untouched
+    params = RewardParams.default()
+    walk = np.tile(np.float32([0.3, 0.0, 0.0]), (W, 1))
+    swing = swing_mask(phase, walk, params)
+    others = (support != 0).sum(1, keepdims=True) - (support != 0)
+    held = swing & (others < min_support)
+    np.testing.assert_array_equal(swing_mask(want, walk, params), swing & ~held)
+    np.testing.assert_array_equal(want[~held], phase[~held])
+    assert held.any() and (swing & ~held).any()
+
+
+def test_hold_swing_keeps_the_swing_leg_down_in_the_gait_terms_when_a_stance_foot_failed():
+    half = np.float32(0.25 * np.pi)  # mid-window
+    phase = np.array([[np.pi, 1.5 * np.pi, 0.5 * np.pi + 0.1, half]] * 2, dtype=np.float32)
+    support = np.array([[1, 0, 1, 1], [1, 1, 1, 0]], dtype=np.int32)  # FR failed / FL itself
+    held = hold_swing_for_support_ref(phase, support)
+    params = RewardParams.default()
+    walk = np.tile(np.float32([0.3, 0.0, 0.0]), (2, 1))
+    foot_z = np.zeros((2, 4), dtype=np.float32)  # every foot down
+    contact = np.ones((2, 4), dtype=np.int32)
+    # FL swings with FR unattached: judged as stance, so its feet-down contact earns R_g
+    assert swing_mask(held, walk, params).tolist() == [[False] * 4, [False, False, False, True]]
+    assert r_gait(held, contact, walk, params)[0] == 4 * params.g_scale
+    assert r_gait(phase, contact, walk, params)[0] == 2 * params.g_scale
+    assert r_foot_height(held, foot_z, walk, params)[0] == np.float32(params.fh_scale)
+    # FL's own failed draw does not hold FL: it must step to draw again
+    np.testing.assert_array_equal(held[1], phase[1])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 from .observations import GAIT_PERIOD, N_LEGS
+from .rewards import HALF_PI, wrap_phase
 
 
 def clock_swing_f32(t: np.ndarray, period: float = GAIT_PERIOD) -> np.ndarray:
@@ -46,3 +47,16 @@ def hold_for_support_ref(
     attached = (np.asarray(support) != 0).astype(np.int64)
     others = attached.sum(axis=1, keepdims=True) - attached
     return np.where((target < 0.5) & (others < min_support), 1.0, target).astype(np.float32)
+
+
+def hold_swing_for_support_ref(
+    phase: np.ndarray, support: np.ndarray, min_support: int = 3
+) -> np.ndarray:
+    """Twin of :func:`magwarp.kernels.magnets.hold_swing_for_support`: (W, 4) float32 phase."""
+    phase = np.asarray(phase, dtype=np.float32)
+    m = wrap_phase(phase)
+    swing = (m > 0.0) & (m < HALF_PI)
+    attached = (np.asarray(support) != 0).astype(np.int64)
+    others = attached.sum(axis=1, keepdims=True) - attached
+    moved = phase + np.float32(3.14159265358979)
+    return np.where(swing & (others < min_support), moved, phase).astype(np.float32)
