@@ -17,6 +17,7 @@ Modules:
     commands      velocity-command sampling.
     feedforward   static gravity compensation of the stance legs (opt-in joint torques).
     magnets       forced magnet release in the clock's swing windows (a training aid).
+    gait          the clock's time: the episode time, or ahead of it to a failed foot's swing.
 """
 
 from __future__ import annotations
@@ -82,6 +83,9 @@ _EXPORTS: dict[str, str] = {
     "forced_release_ref": "reference.magnets",
     "clock_swing_f32": "reference.magnets",
     "forced_release": "magnets",
+    # the gait time (a failed foot swings next)
+    "advance_gait_time_ref": "reference.gait",
+    "advance_gait_time": "gait",
     # rewards and termination
     "REWARD_TERMS": "reference.rewards",
     "RewardParams": "reference.rewards",

@@ -69,6 +69,13 @@ class SimConfig:
     moves a joint: a policy's first action, computed from an observation without history,
     otherwise tips a front foot on its passive ankle (0: the policy acts from the first
     step; docs/results.md, "Waiting for support")."""
+    failed_foot_swings_next: bool = False
+    """Beyond the paper: at each swing window's start (and an episode's first step), a foot
+    whose last draw failed and that has not lifted off since swings next. The gait clock
+    jumps forward to its window, so the robot replaces the failed foot before it lifts a
+    held one (kernels.gait; docs/results.md, "A failed foot swings next"). The clock reads
+    the sim's draw outcome: on hardware that needs a pad that senses its own hold. Off: the
+    paper's clock, phi_i = 2 pi t / T + (pi/2) i from the episode time."""
 
     def __post_init__(self) -> None:
         if self.settle_steps < 0:

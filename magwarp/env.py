@@ -29,6 +29,7 @@ from magwarp.kernels import adhesion as kadh
 from magwarp.kernels import commands as kcmd
 from magwarp.kernels import curriculum as kcur
 from magwarp.kernels import feedforward as kff
+from magwarp.kernels import gait as kgait
 from magwarp.kernels import magnets as kmag
 from magwarp.kernels import observations as kobs
 from magwarp.kernels import random as krng
@@ -158,6 +159,8 @@ class StepBuffers:
         self.swing = z((W, 4), wp.int32)
         self.command = z(W, wp.vec3)
         self.ep_time = z(W)
+        # the clock's time: ep_time, or ahead of it (env.sim.failed_foot_swings_next)
+        self.gait_time = z(W)
         self.all_attached_time = z(W)
         self.release_time = z(W)
         # outputs
@@ -585,7 +588,7 @@ class ClimbEnv:
         )  # fmt: skip
         magnet = b.magnet  # the command the adhesion model and the feed-forward receive
         if self.forced_release_worlds:
-            kmag.forced_release(b.magnet, b.ep_time, self.control_dt, b.command, self._forced,
+            kmag.forced_release(b.magnet, b.gait_time, self.control_dt, b.command, self._forced,
                                 b.magnet_applied)  # fmt: skip
             magnet = b.magnet_applied
         if not use_ff and sim.gravity_feedforward:
@@ -620,8 +623,10 @@ class ClimbEnv:
             self.state_0, self.state_1 = self.state_1, self.state_0
         wp.launch(_advance_time, dim=self.num_worlds, inputs=[self.control_dt],
                   outputs=[b.ep_time])  # fmt: skip
+        kgait.advance_gait_time(b.gait_time, self.control_dt, self.adhesion.draw_ok,
+                                self.adhesion.armed, sim.failed_foot_swings_next)  # fmt: skip
         self._measure()
-        kobs.gait_clock(b.ep_time, b.phase, b.swing)
+        kobs.gait_clock(b.gait_time, b.phase, b.swing)
         kst.estimate_torque(b.target_applied, b.meas["q"], b.meas["qd"], b.kp_abs, b.kd_abs,
                             b.feedforward, self.robot.actuator.effort_limit, b.tau)  # fmt: skip
         m = b.meas
@@ -672,7 +677,7 @@ class ClimbEnv:
         m = b.meas
         kobs.assemble_observations(
             self._obs_consts, m["q"], m["qd"], b.target_hist, b.q_hist, b.qd_hist,
-            m["gravity_b"], m["ang_vel_b"], m["foot_pos_b"], b.ep_time, b.command, b.u_noise,
+            m["gravity_b"], m["ang_vel_b"], m["foot_pos_b"], b.gait_time, b.command, b.u_noise,
             b.noise_scale, b.ori_bias, b.obs_filter, b.first_step, b.obs,
         )  # fmt: skip
         kobs.push_history(b.q_hist, m["q"])
@@ -680,7 +685,7 @@ class ClimbEnv:
         b.first_step.zero_()
         # what a forced release of every world would let an always-ON command through: 0
         # in the swing window the next step's R_am judges, 1 elsewhere
-        kmag.forced_release(self._magnet_on, b.ep_time, self.control_dt, b.command,
+        kmag.forced_release(self._magnet_on, b.gait_time, self.control_dt, b.command,
                             self._every_world, b.magnet_target)  # fmt: skip
         if self.cfg.observations.magnet_target_hold:
             kmag.hold_for_support(b.magnet_target, b.support, b.magnet_target)
@@ -737,6 +742,7 @@ def _zero_non_finite_reward(
 def _reset_episode_kernel(
     mask: wp.array[wp.int32],
     ep_time: wp.array[wp.float32],
+    gait_time: wp.array[wp.float32],
     all_attached_time: wp.array[wp.float32],
     release_time: wp.array[wp.float32],
     act: wp.array2d[wp.float32],
@@ -751,6 +757,7 @@ def _reset_episode_kernel(
     if mask[w] == 0:
         return
     ep_time[w] = 0.0
+    gait_time[w] = 0.0
     all_attached_time[w] = 0.0
     release_time[w] = 0.0
     for k in range(12):
@@ -768,7 +775,7 @@ def _reset_episode(b: StepBuffers, nominal_q: wp.array) -> None:
         _reset_episode_kernel,
         dim=b.reset_mask.shape[0],
         inputs=[b.reset_mask],
-        outputs=[b.ep_time, b.all_attached_time, b.release_time, b.act, b.act_prev,
+        outputs=[b.ep_time, b.gait_time, b.all_attached_time, b.release_time, b.act, b.act_prev,
                  b.act_prev2, b.target, b.target_prev, b.target_hist, nominal_q],
     )  # fmt: skip
 

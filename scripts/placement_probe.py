@@ -35,7 +35,6 @@ def probe(
     import numpy as np
     import torch
     import warp as wp
-    from magwarp.kernels.reference.magnets import clock_swing_f32
 
     from magwarp.env import ClimbEnv
     from magwarp.evaluation.runner import (
@@ -62,6 +61,9 @@ def probe(
     fell_step = torch.full((worlds,), never, dtype=torch.int64, device=attached.device)
     attach_step = torch.full((worlds, len(LEG_NAMES)), never, dtype=torch.int64,
                              device=attached.device)  # fmt: skip
+    # the clock's swing flags at the fall (the env's clock: it may run ahead of ep_time)
+    swing_now = wp.to_torch(env.buf.swing)
+    swing_at_fall = torch.zeros_like(swing_now)
     with torch.inference_mode():
         for k in range(env.max_episode_steps):
             actions, contact_prob, *rest = controller.act(env)
@@ -69,14 +71,16 @@ def probe(
                      feedforward=rest[0] if rest else None)  # fmt: skip
             fell_now = (env.fell != 0) & (fell_step == never)
             fell_step = torch.where(fell_now, torch.full_like(fell_step, k + 1), fell_step)
+            swing_at_fall = torch.where(fell_now.unsqueeze(1), swing_now, swing_at_fall)
             # a fallen world is reset (placed anew): only its first episode counts
             live = (fell_step == never).unsqueeze(1) & (attached != 0) & (attach_step == never)
             attach_step = torch.where(live, torch.full_like(attach_step, k + 1), attach_step)
     fell_step, attach_step = fell_step.cpu(), attach_step.cpu()  # the one host read
+    swing_at_fall = swing_at_fall.cpu().numpy() != 0
     fell = fell_step < never
     dt = float(env.control_dt)
     fell_t = fell_step[fell].double().numpy() * dt
-    swing = clock_swing_f32(fell_t.astype(np.float32))  # (falls, 4): the leg in swing then
+    swing = swing_at_fall[fell.numpy()]  # (falls, 4): the leg in swing then
     by_swing = {name: int(swing[:, j].sum()) for j, name in enumerate(LEG_NAMES)}
     by_swing["none"] = int((~swing.any(axis=1)).sum())
     by_count = {}

@@ -418,6 +418,34 @@ def test_swing_hold_judges_a_swing_as_stance_without_support_and_changes_nothing
     np.testing.assert_array_equal(terms[1.0, True], terms[1.0, False])
 
 
+def test_failed_foot_swings_next_moves_the_clock_to_the_failed_foot_and_its_observation():
+    """``env.sim.failed_foot_swings_next``: a world whose FR placement draw failed starts in
+    FR's swing window (the clock observation, the swing flags and the gait time with it);
+    a world with four good draws keeps the paper's clock, and so does either world
+    without the option, bit for bit."""
+    from magwarp.kernels.reference.magnets import clock_swing_f32
+    from magwarp.kernels.reference.observations import clock_obs, gait_phase
+
+    times = {}
+    for on in (True, False):
+        sim = dataclasses.replace(SimConfig(), failed_foot_swings_next=on)
+        env = make_env(2, theta_deg=90.0, p_attach=1.0, sim=sim)
+        env.reset()
+        ok = env.adhesion.draw_ok.numpy()
+        ok[0, 1] = 0  # FR's placement draw failed
+        wp.copy(env.adhesion.draw_ok, wp.array(ok, dtype=wp.int32, device=env.device))
+        env.step(hold_actions(env, 1.0))
+        gait, ep = env.buf.gait_time.numpy(), env.buf.ep_time.numpy()
+        times[on] = gait.copy()
+        clock = env.obs.numpy()[:, env.layout.proprio.slice("clock")]
+        np.testing.assert_allclose(clock, clock_obs(gait_phase(gait)), atol=1e-5)
+        np.testing.assert_array_equal(env.buf.swing.numpy() != 0, clock_swing_f32(gait))
+        assert gait[1] == ep[1]
+    assert times[False][0] == times[False][1] == pytest.approx(0.02)
+    assert times[True][0] == pytest.approx(0.62) and clock_swing_f32(times[True])[0].tolist() == [
+        False, True, False, False]
+
+
 def test_settle_steps_hold_the_nominal_pose_at_an_episode_start_and_pass_the_magnets():
     """``env.sim.settle_steps``: the first control step of every episode drives the PD
     targets to the nominal pose whatever the joint actions; later steps follow them, the

@@ -44,6 +44,7 @@ from magwarp.control.gait import (
 )
 from magwarp.control.kinematics import LegKinematics, matrix_to_rpy, quat_to_matrix, rot_z
 from magwarp.control.srb import SRBMPC, SRBParams
+from magwarp.errors import ConfigError
 from magwarp.kernels.reference.observations import GAIT_PERIOD
 
 
@@ -141,6 +142,9 @@ class MPCController:
     # ------------------------------------------------------------------ binding
 
     def bind(self, env) -> None:
+        if env.cfg.sim.failed_foot_swings_next:
+            raise ConfigError("sim.failed_foot_swings_next moves the env's clock; the MPC's "
+                              "gait follows the episode time: leave it off for the MPC")
         c = self.cfg
         self.env = env
         self.W = W = env.num_worlds

@@ -60,6 +60,9 @@ class OnnxController:
 
         from magwarp.deploy import ClimbRuntime
 
+        if env.cfg.sim.failed_foot_swings_next:
+            raise ConfigError("sim.failed_foot_swings_next moves the env's clock; the ONNX "
+                              "runtime keeps its own: evaluate the .pt checkpoint instead")
         info = self.model.info
         checks = {
             "observation layout hash": (info.metadata.get("obs_layout_hash"), env.layout.hash()),
