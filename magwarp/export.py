@@ -116,6 +116,7 @@ def policy_metadata(ckpt: dict[str, Any], env_cfg, config_text: str, ablation, p
         "action_clip": sim.action_clip,
         "gravity_feedforward": bool(sim.gravity_feedforward),
         "settle_steps": int(sim.settle_steps),
+        "failed_foot_swings_next": bool(sim.failed_foot_swings_next),
         "control_dt": control_dt,
         "control_rate_hz": 1.0 / control_dt,
         "magnet_threshold": 0.5,

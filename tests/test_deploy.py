@@ -211,6 +211,50 @@ def test_sim_to_sim_runtime_matches_the_torch_policy_step_by_step(model, rule, t
     assert (rule_matters > 0) == (rule == "hardware")
 
 
+def test_sim_to_sim_runtime_follows_the_envs_gait_time_when_a_failed_foot_swings_next(
+    model, torch_one_thread
+):
+    """``sim.failed_foot_swings_next`` at p_attach 0.6: the env's clock jumps in some worlds,
+    and the runtime, told the failed draws as pad_failed, observes the same clock."""
+    from magwarp.evaluation.runner import set_condition
+
+    env, _pc, oc = _env_and_controllers(model, ["sim.failed_foot_swings_next=true"])
+    assert oc.runtime.failed_foot_swings_next
+    set_condition(env, 90.0, 0.6)
+    env.reset()
+    diff, ahead = 0.0, 0
+    for _ in range(50):
+        actions, contact = oc.act(env)
+        diff = max(diff, float(np.abs(oc.last.obs - env.obs.numpy()).max()))
+        env.step(actions, contact_prob=contact)
+        ahead += int((env.buf.gait_time.numpy() > env.buf.ep_time.numpy() + 0.1).sum())
+    assert diff <= TOL
+    assert ahead > 0  # the rule moved the clock
+
+
+def test_runtime_gait_rule_needs_the_pads_and_moves_the_clock_to_a_failed_pad(model):
+    from magwarp.deploy import DeployError
+
+    layout = observation_layout()
+    clock = layout.proprio.slices["clock"]
+    rt = ClimbRuntime(model["onnx"], 2, failed_foot_swings_next=True)
+    assert not ClimbRuntime(model["onnx"], 2).failed_foot_swings_next  # the export's default
+    meas = _measurements(3, 2, seed=3)
+    with pytest.raises(DeployError, match="pad_failed"):
+        rt.step(Measurement(**meas[0]))
+    failed = np.array([[False, True, False, False], [False] * 4])
+    rt.reset()
+    o1 = rt.step(Measurement(**meas[0], pad_failed=failed))  # the first step: clock 0
+    o2 = rt.step(Measurement(**meas[1], pad_failed=failed))
+    assert np.allclose(o1.obs[:, clock][:, 0::2], np.sin(0.5 * np.pi * np.arange(1, 5)))
+    for robot, t in ((0, 0.62), (1, 0.02)):  # FR failed: robot 0 jumps to FR's window
+        phase = 2 * np.pi * t / 1.2 + 0.5 * np.pi * np.arange(1, 5)
+        assert np.allclose(o2.obs[robot, clock][0::2], np.sin(phase), atol=1e-5)
+    assert rt.time.tolist() == pytest.approx([0.04, 0.04])  # the settle clock is not moved
+    with pytest.raises(DeployError, match=r"\(2, 4\)"):
+        rt.step(Measurement(**meas[2], pad_failed=failed[:1]))
+
+
 def test_independent_rollouts_of_onnx_and_torch_agree(model, torch_one_thread):
     from magwarp.evaluation.runner import set_condition
 

@@ -19,7 +19,6 @@ from magwarp.evaluation.report import RESULT_KEYS, TOP_KEYS, check_schema
 from magwarp.evaluation.runner import EvalOptions, make_controller, validate
 
 HORIZON = 1.5
-PRETRAINED_ONNX = Path(__file__).resolve().parents[1] / "assets" / "pretrained" / "full.onnx"
 
 
 def _main(args: list[str]) -> None:
@@ -120,8 +119,6 @@ def test_markdown_output(hold_run):
         (["--controller", "hold", "--actions", "noisy"], "--actions"),
         (["--controller", "hold", "--actions", "sampled"], "needs a --policy"),
         (["--controller", "mpc", "--set", "sim.failed_foot_swings_next=true"], "the MPC's gait"),
-        (["--policy", str(PRETRAINED_ONNX), "--set", "sim.failed_foot_swings_next=true"],
-         "the ONNX runtime keeps its own"),
     ],
 )
 def test_bad_input_is_one_line_with_exit_2(args, needle, capsys):

@@ -140,6 +140,10 @@ def test_onnx_graph_opset_and_metadata(exported):
     assert PolicyInfo.from_metadata(meta).settle_steps == 1
     old = {k: v for k, v in meta.items() if k != "settle_steps"}  # an export before the key
     assert PolicyInfo.from_metadata(old).settle_steps == 0
+    assert meta["failed_foot_swings_next"] == "False"  # the paper's clock unless trained with it
+    on = {**meta, "failed_foot_swings_next": "True"}
+    assert PolicyInfo.from_metadata(on).failed_foot_swings_next
+    assert not PolicyInfo.from_metadata(old).failed_foot_swings_next
     assert math.isclose(float(meta["control_rate_hz"]), 50.0)
     assert math.isclose(float(meta["control_dt"]), 0.02)
     assert meta["config_hash"] == "0123456789abcdef"

@@ -19,6 +19,10 @@ feeds the policy (``magwarp.env.ClimbEnv._observe``, docs/observations.md):
 4. the EPM rule (:mod:`magwarp.deploy.epm`, ``sim`` or ``hardware``) turns the magnet
    commands and contact probabilities into the commanded magnet state and on/off pulses;
 5. the clock advances by the control period (float32 sum, as the env's episode time).
+   With ``failed_foot_swings_next`` (the env's ``sim.failed_foot_swings_next``) the clock
+   runs on a gait time instead, advanced at the start of the next step by
+   ``magwarp.kernels.reference.gait.advance_gait_time_ref`` from the pads that report a
+   failed hold (``Measurement.pad_failed``), so a failed foot swings next.
 
 Nothing here imports warp or torch.
 """
@@ -33,6 +37,7 @@ import numpy as np
 
 from magwarp.deploy.epm import EpmRule
 from magwarp.errors import MagwarpError
+from magwarp.kernels.reference.gait import advance_gait_time_ref
 from magwarp.kernels.reference.observations import (
     ObservationLayout,
     observation_layout,
@@ -69,6 +74,9 @@ class PolicyInfo:
     """Control steps at an episode's start whose joint targets are the nominal pose
     whatever the policy's joint actions (the env's ``sim.settle_steps``); the magnet
     commands pass. Exports made before the field existed read 0."""
+    failed_foot_swings_next: bool = False
+    """Trained with the env's ``sim.failed_foot_swings_next``: the runtime's default for the
+    gait rule (it then needs ``Measurement.pad_failed``). Older exports read False."""
 
     @classmethod
     def from_metadata(cls, meta: dict[str, str], source: str = "model") -> PolicyInfo:
@@ -91,6 +99,7 @@ class PolicyInfo:
                 metadata=dict(meta),
                 gravity_feedforward=meta.get("gravity_feedforward", "False") == "True",
                 settle_steps=int(meta.get("settle_steps", "0")),
+                failed_foot_swings_next=meta.get("failed_foot_swings_next", "False") == "True",
             )
         except (KeyError, ValueError, TypeError) as e:
             raise DeployError(f"{source}: export metadata is incomplete ({e})") from None
@@ -149,7 +158,10 @@ class Measurement:
     q, qd: (B, 12) joint angles [rad] and velocities [rad/s], order of ``joint_order``;
     gravity_b: (B, 3) unit gravity direction in the base frame (IMU); ang_vel_b: (B, 3)
     base angular velocity, base frame [rad/s]; foot_pos_b: (B, 4, 3) or (B, 12) EPM face
-    centres in the base frame [m] (forward kinematics); command: (B, 3) (vx, vy, wz).
+    centres in the base frame [m] (forward kinematics); command: (B, 3) (vx, vy, wz);
+    pad_failed: (B, 4) bool, only for ``failed_foot_swings_next``: the pad touched down and
+    does not hold (a failed attachment, e.g. from a flux or pull sensor) and has not lifted
+    off since, in the state after the previous step.
     """
 
     q: np.ndarray
@@ -158,6 +170,7 @@ class Measurement:
     ang_vel_b: np.ndarray
     foot_pos_b: np.ndarray
     command: np.ndarray
+    pad_failed: np.ndarray | None = None
 
 
 @dataclass
@@ -192,10 +205,13 @@ class ClimbRuntime:
         num_robots: batch size B (1 on a robot; the env's world count in sim-to-sim).
         epm_rule: ``sim`` or ``hardware`` (None: the rule the policy was trained with).
         threads: onnxruntime intra-op threads.
+        failed_foot_swings_next: the gait rule of the env's ``sim.failed_foot_swings_next``
+            (None: as the policy was trained); each step then needs ``pad_failed``.
     """
 
     def __init__(self, policy: str | Path | OnnxPolicy, num_robots: int = 1,
-                 epm_rule: str | None = None, threads: int = 1):  # fmt: skip
+                 epm_rule: str | None = None, threads: int = 1,
+                 failed_foot_swings_next: bool | None = None):  # fmt: skip
         self.policy = policy if isinstance(policy, OnnxPolicy) else OnnxPolicy(policy, threads)
         info = self.info = self.policy.info
         B, h, P = int(num_robots), info.layout.history, info.layout.proprio_size
@@ -211,6 +227,12 @@ class ClimbRuntime:
         self.qd_hist = np.zeros((B, h, 12), dtype=np.float32)
         self.target_hist = np.zeros((B, 2, 12), dtype=np.float32)
         self.time = np.zeros(B, dtype=np.float32)
+        self.gait_time = np.zeros(B, dtype=np.float32)
+        """The clock's time: ``time``, or ahead of it with ``failed_foot_swings_next``."""
+        self.failed_foot_swings_next = bool(
+            info.failed_foot_swings_next if failed_foot_swings_next is None
+            else failed_foot_swings_next
+        )  # fmt: skip
         self.starting = np.ones(B, dtype=bool)
         self.reset()
 
@@ -220,6 +242,7 @@ class ClimbRuntime:
         m = np.ones(self.num_robots, dtype=bool) if mask is None else np.asarray(mask, bool)
         self.starting |= m
         self.time[m] = 0.0
+        self.gait_time[m] = 0.0
         self.target_hist[m] = self.info.nominal_q
         self.epm.reset(m, on=magnets_on)
 
@@ -235,7 +258,7 @@ class ClimbRuntime:
             layout, q, qd, self.target_hist, self.q_hist, self.qd_hist,
             np.asarray(meas.gravity_b, np.float32).reshape(B, 3),
             np.asarray(meas.ang_vel_b, np.float32).reshape(B, 3),
-            np.asarray(meas.foot_pos_b, np.float32).reshape(B, 12), self.time,
+            np.asarray(meas.foot_pos_b, np.float32).reshape(B, 12), self.gait_time,
             np.asarray(meas.command, np.float32).reshape(B, 3),
             None if noise is None else noise.uniforms[:, : layout.n_noise],
             1.0 if noise is None else noise.scale,
@@ -253,9 +276,27 @@ class ClimbRuntime:
         self.starting[:] = False
         return self.filt.copy()
 
+    def _advance_gait(self, meas: Measurement) -> None:
+        """With the gait rule, the previous step's advance of the gait time, from the pads'
+        state after that step: the env advances after its physics, and the runtime learns
+        that state from this step's measurement. A robot that starts an episode keeps 0."""
+        if not self.failed_foot_swings_next:
+            return
+        if meas.pad_failed is None:
+            raise DeployError("failed_foot_swings_next needs Measurement.pad_failed, the pads "
+                              "whose attachment failed")  # fmt: skip
+        B = self.num_robots
+        failed = np.asarray(meas.pad_failed, dtype=bool)
+        if failed.shape != (B, 4):
+            raise DeployError(f"Measurement.pad_failed must be ({B}, 4), got {failed.shape}")
+        moved = advance_gait_time_ref(self.gait_time, self.control_dt, (~failed).astype(np.int32),
+                                      np.zeros((B, 4), np.int32), True)  # fmt: skip
+        self.gait_time = np.where(self.starting, self.gait_time, moved).astype(np.float32)
+
     def step(self, meas: Measurement, noise: SensorNoise | None = None) -> StepOutput:
         """One control step: observation, policy, joint targets, EPM rule, clock."""
         info = self.info
+        self._advance_gait(meas)
         obs = self.observe(meas, noise)
         out = self.policy(obs)
         actions = out["actions"]
@@ -268,5 +309,7 @@ class ClimbRuntime:
         self.target_hist[:, 0] = targets
         on, pulses = self.epm.step(actions[:, 12:16], out["contact_prob"])
         self.time = (self.time + np.float32(self.control_dt)).astype(np.float32)
+        if not self.failed_foot_swings_next:
+            self.gait_time = self.time.copy()
         return StepOutput(targets, on, pulses, actions, out["contact_prob"], out["lin_vel"],
                           out["foot_height"], obs)  # fmt: skip

@@ -7,8 +7,10 @@ frame, face centres in the base frame, the velocity command: ``env.buf.meas``,
 ``env.buf.command``) to a :class:`magwarp.deploy.ClimbRuntime`, which keeps its own
 filter, histories, previous targets, gait clock and EPM rule state, exactly as it would
 on the robot; the runtime's raw actions and estimated contact probabilities go to
-``env.step``. Two sim-only signals: an episode start (``env.buf.ep_time == 0``: the env
-reset the world) restarts the runtime for that world, and with ``sensor_noise`` (default)
+``env.step``. Sim-only signals: an episode start (``env.buf.ep_time == 0``: the env
+reset the world) restarts the runtime for that world; with ``sim.failed_foot_swings_next``
+the adhesion state's failed draws stand in for the pads' hold sensors
+(``Measurement.pad_failed``); and with ``sensor_noise`` (default)
 the env's noise draws (``u_noise``, ``noise_scale``, ``ori_bias``) are applied inside the
 runtime as the env applies them to its own observation, so the ONNX policy is evaluated
 under the same observation noise as the checkpoint.
@@ -60,9 +62,6 @@ class OnnxController:
 
         from magwarp.deploy import ClimbRuntime
 
-        if env.cfg.sim.failed_foot_swings_next:
-            raise ConfigError("sim.failed_foot_swings_next moves the env's clock; the ONNX "
-                              "runtime keeps its own: evaluate the .pt checkpoint instead")
         info = self.model.info
         checks = {
             "observation layout hash": (info.metadata.get("obs_layout_hash"), env.layout.hash()),
@@ -75,8 +74,12 @@ class OnnxController:
             if theirs != ours:
                 raise ConfigError(f"{self.path}: {what} is {theirs} in the export, {ours} in "
                                   "the env")  # fmt: skip
-        self.runtime = ClimbRuntime(self.model, env.num_worlds, epm_rule=env.cfg.adhesion.epm_rule)
+        self.runtime = ClimbRuntime(
+            self.model, env.num_worlds, epm_rule=env.cfg.adhesion.epm_rule,
+            failed_foot_swings_next=env.cfg.sim.failed_foot_swings_next,
+        )  # fmt: skip
         t, m, b = wp.to_torch, env.buf.meas, env.buf
+        self._draw = (t(env.adhesion.draw_ok), t(env.adhesion.armed))
         self._views = {
             "q": t(m["q"]), "qd": t(m["qd"]), "gravity_b": t(m["gravity_b"]),
             "ang_vel_b": t(m["ang_vel_b"]), "foot_pos_b": t(m["foot_pos_b"]),
@@ -102,6 +105,9 @@ class OnnxController:
         from magwarp.deploy import Measurement, SensorNoise
 
         host = {k: v.cpu().numpy() for k, v in self._views.items()}
+        if self.runtime.failed_foot_swings_next:
+            draw_ok, armed = (v.cpu().numpy() for v in self._draw)
+            host["pad_failed"] = (draw_ok == 0) & (armed == 0)  # what a hold sensor reports
         starting = self._ep_time.cpu().numpy() == 0.0
         if starting.any():
             self.runtime.reset(starting)
