@@ -36,15 +36,23 @@ def advance_gait_time_ref(
     period: float = GAIT_PERIOD,
 ) -> np.ndarray:
     """Twin of :func:`magwarp.kernels.gait.advance_gait_time`: (W,) float32 new gait time."""
+    if not failed_first:
+        return np.asarray(gait_time, dtype=np.float32) + np.float32(dt)
+    return advance_gait_time_failed(gait_time, dt, failed_draw(draw_ok, armed), period)
+
+
+def advance_gait_time_failed(
+    gait_time: np.ndarray, dt: float, failed: np.ndarray, period: float = GAIT_PERIOD
+) -> np.ndarray:
+    """The rule's advance from the failed feet themselves, (W, 4) bool (the adhesion
+    state's :func:`failed_draw`, or a robot's hold sensors): (W,) float32 new gait time."""
     f32 = np.float32
     t_old = np.asarray(gait_time, dtype=f32)
     t = t_old + f32(dt)
-    if not failed_first:
-        return t
     k_old = swing_window_f32(t_old, period)
     k = swing_window_f32(t, period)
     boundary = (k != k_old) | (t_old == f32(0.0))
-    failed = failed_draw(draw_ok, armed)
+    failed = np.asarray(failed, dtype=bool)
     legs = np.arange(N_LEGS)
     # windows from the current one to each leg's own (leg l swings in window 3 - l)
     ahead = (3 - legs[None, :] - k[:, None]) % 4

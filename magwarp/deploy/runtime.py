@@ -21,7 +21,7 @@ feeds the policy (``magwarp.env.ClimbEnv._observe``, docs/observations.md):
 5. the clock advances by the control period (float32 sum, as the env's episode time).
    With ``failed_foot_swings_next`` (the env's ``sim.failed_foot_swings_next``) the clock
    runs on a gait time instead, advanced at the start of the next step by
-   ``magwarp.kernels.reference.gait.advance_gait_time_ref`` from the pads that report a
+   ``magwarp.kernels.reference.gait.advance_gait_time_failed`` from the pads that report a
    failed hold (``Measurement.pad_failed``), so a failed foot swings next.
 
 Nothing here imports warp or torch.
@@ -37,7 +37,7 @@ import numpy as np
 
 from magwarp.deploy.epm import EpmRule
 from magwarp.errors import MagwarpError
-from magwarp.kernels.reference.gait import advance_gait_time_ref
+from magwarp.kernels.reference.gait import advance_gait_time_failed
 from magwarp.kernels.reference.observations import (
     ObservationLayout,
     observation_layout,
@@ -228,7 +228,7 @@ class ClimbRuntime:
         self.target_hist = np.zeros((B, 2, 12), dtype=np.float32)
         self.time = np.zeros(B, dtype=np.float32)
         self.gait_time = np.zeros(B, dtype=np.float32)
-        """The clock's time: ``time``, or ahead of it with ``failed_foot_swings_next``."""
+        """The clock's time with ``failed_foot_swings_next`` (else the clock reads ``time``)."""
         self.failed_foot_swings_next = bool(
             info.failed_foot_swings_next if failed_foot_swings_next is None
             else failed_foot_swings_next
@@ -258,7 +258,8 @@ class ClimbRuntime:
             layout, q, qd, self.target_hist, self.q_hist, self.qd_hist,
             np.asarray(meas.gravity_b, np.float32).reshape(B, 3),
             np.asarray(meas.ang_vel_b, np.float32).reshape(B, 3),
-            np.asarray(meas.foot_pos_b, np.float32).reshape(B, 12), self.gait_time,
+            np.asarray(meas.foot_pos_b, np.float32).reshape(B, 12),
+            self.gait_time if self.failed_foot_swings_next else self.time,
             np.asarray(meas.command, np.float32).reshape(B, 3),
             None if noise is None else noise.uniforms[:, : layout.n_noise],
             1.0 if noise is None else noise.scale,
@@ -289,8 +290,7 @@ class ClimbRuntime:
         failed = np.asarray(meas.pad_failed, dtype=bool)
         if failed.shape != (B, 4):
             raise DeployError(f"Measurement.pad_failed must be ({B}, 4), got {failed.shape}")
-        moved = advance_gait_time_ref(self.gait_time, self.control_dt, (~failed).astype(np.int32),
-                                      np.zeros((B, 4), np.int32), True)  # fmt: skip
+        moved = advance_gait_time_failed(self.gait_time, self.control_dt, failed)
         self.gait_time = np.where(self.starting, self.gait_time, moved).astype(np.float32)
 
     def step(self, meas: Measurement, noise: SensorNoise | None = None) -> StepOutput:
@@ -309,7 +309,5 @@ class ClimbRuntime:
         self.target_hist[:, 0] = targets
         on, pulses = self.epm.step(actions[:, 12:16], out["contact_prob"])
         self.time = (self.time + np.float32(self.control_dt)).astype(np.float32)
-        if not self.failed_foot_swings_next:
-            self.gait_time = self.time.copy()
         return StepOutput(targets, on, pulses, actions, out["contact_prob"], out["lin_vel"],
                           out["foot_height"], obs)  # fmt: skip

@@ -106,8 +106,10 @@ class OnnxController:
 
         host = {k: v.cpu().numpy() for k, v in self._views.items()}
         if self.runtime.failed_foot_swings_next:
-            draw_ok, armed = (v.cpu().numpy() for v in self._draw)
-            host["pad_failed"] = (draw_ok == 0) & (armed == 0)  # what a hold sensor reports
+            from magwarp.kernels.reference.gait import failed_draw
+
+            # what a hold sensor reports
+            host["pad_failed"] = failed_draw(*(v.cpu().numpy() for v in self._draw))
         starting = self._ep_time.cpu().numpy() == 0.0
         if starting.any():
             self.runtime.reset(starting)
