@@ -91,6 +91,8 @@ _EXPORTS: dict[str, str] = {
     "RewardParams": "reference.rewards",
     "compute_rewards": "rewards",
     "reward_coeffs": "rewards",
+    "swing_clearance_contact": "rewards",
+    "swing_clearance_contact_ref": "reference.rewards",
     "COEFF_NAMES": "rewards",
     "NUM_JOINTS": "rewards",
     "TerminationParams": "reference.termination",

@@ -43,6 +43,7 @@ __all__ = [
     "RewardParams",
     "compute_rewards",
     "reward_coeffs",
+    "swing_clearance_contact",
 ]
 
 COEFF_NAMES: tuple[str, ...] = (
@@ -517,4 +518,55 @@ def compute_rewards(
         ],
         outputs=[terms, factor, total],
         device=base_lin_vel.device,
+    )
+
+
+@wp.kernel
+def _swing_clearance_kernel(
+    phase: wp.array2d[wp.float32],
+    command: wp.array[wp.vec3],
+    contact: wp.array2d[wp.int32],
+    min_gap: wp.array2d[wp.float32],
+    clearance: float,
+    judged: wp.array2d[wp.int32],
+):
+    w, leg = wp.tid()
+    c = contact[w, leg]
+    swing = _in_swing(phase[w, leg], _is_standing(command[w]), 0)
+    if c == 0 and swing != 0 and min_gap[w, leg] <= clearance:
+        c = 1
+    judged[w, leg] = c
+
+
+def swing_clearance_contact(
+    phase: wp.array,
+    command: wp.array,
+    contact: wp.array,
+    min_gap: wp.array,
+    clearance: float,
+    judged: wp.array,
+) -> None:
+    """The contact flags the reward judges when a swing must clear the surface.
+
+    A foot in its swing window (the default variant's test: none under the standing
+    command) counts as touching until its lowest point is more than ``clearance`` above
+    the surface; every other flag is copied. With ``clearance`` at or above the adhesion
+    model's lift-off height, R_g pays for a swing only when it re-arms the foot's draw
+    (``env.reward.swing_clearance``, docs/rewards.md).
+
+    Args:
+        phase: (W, 4) float32 gait phase phi_i [rad] (RR, FR, RL, FL), any real.
+        command: (W,) vec3 velocity command; exactly zero = standing.
+        contact: (W, 4) int32 contact flags (the adhesion model's: lowest point within the
+            contact tolerance).
+        min_gap: (W, 4) float32 lowest face point's height above the surface [m].
+        clearance: [m] the height a swing foot's lowest point must exceed.
+        judged: (W, 4) int32 output.
+    """
+    wp.launch(
+        _swing_clearance_kernel,
+        dim=contact.shape,
+        inputs=[phase, command, contact, min_gap, float(clearance)],
+        outputs=[judged],
+        device=contact.device,
     )

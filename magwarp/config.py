@@ -187,6 +187,12 @@ class RewardSettings:
     is unattached (by the privileged attachment, a reset's draws included): the reward's
     gait waits for three-leg support, as the magnet target does with
     env.observations.magnet_target_hold. Off: the clock's windows alone."""
+    swing_clearance: float = 0.0
+    """[m] Beyond the paper: a swing-window foot counts as touching, for every reward term,
+    until its lowest point is more than this above the surface, so R_g pays only for a
+    swing that clears it. 0 = the adhesion model's contact flag (within contact_tol, the
+    paper's reading); at or above env.adhesion.liftoff_height (3 mm) a rewarded swing
+    re-arms the foot's draw. docs/rewards.md."""
 
     def params(self) -> RewardParams:
         """The kernels' ``RewardParams`` of these settings (ConfigError on a bad value)."""
@@ -200,6 +206,10 @@ class RewardSettings:
             raise ConfigError(
                 f"env.reward.magnet_target must be auto, {' or '.join(MAGNET_TARGETS)}, "
                 f"got {self.magnet_target!r}"
+            )
+        if not math.isfinite(self.swing_clearance) or not 0.0 <= self.swing_clearance <= 0.05:
+            raise ConfigError(
+                f"env.reward.swing_clearance must be in [0, 0.05] m, got {self.swing_clearance}"
             )
         params = RewardParams.from_variant(self.variant)
         if self.magnet_target != "auto":

@@ -157,6 +157,7 @@ class StepBuffers:
         self.phase = z((W, 4))
         self.reward_phase = z((W, 4))  # the phase R_g/R_fh judge (env.reward.swing_hold)
         self.swing = z((W, 4), wp.int32)
+        self.reward_contact = z((W, 4), wp.int32)  # with env.reward.swing_clearance
         self.command = z(W, wp.vec3)
         self.ep_time = z(W)
         # the clock's time: ep_time, or ahead of it (env.sim.failed_foot_swings_next)
@@ -634,9 +635,15 @@ class ClimbEnv:
         if self.cfg.reward.swing_hold:
             kmag.hold_swing_for_support(b.phase, self.adhesion.attached, b.reward_phase)
             phase = b.reward_phase
+        contact = self.adhesion.contact
+        clearance = self.cfg.reward.swing_clearance
+        if clearance > 0.0:
+            krew.swing_clearance_contact(phase, b.command, contact, self.adhesion.min_gap,
+                                         clearance, b.reward_contact)  # fmt: skip
+            contact = b.reward_contact
         krew.compute_rewards(
             self.reward_params, m["base_lin_vel_h"], m["base_ang_vel_h"], m["base_up"],
-            b.command, phase, m["foot_z"], m["foot_vel"], self.adhesion.contact, m["q"],
+            b.command, phase, m["foot_z"], m["foot_vel"], contact, m["q"],
             self._nominal_q, m["qd"], m["qdd"], b.tau, b.act, b.act_prev, b.act_prev2,
             b.magnet, b.sched_kappa, b.sched_smooth_on, b.terms, b.factor, b.reward,
         )  # fmt: skip

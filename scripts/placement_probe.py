@@ -11,7 +11,10 @@ the simulator's contact flag in place of the estimator's c~ (the policy still se
 estimator's outputs), which tells whether the estimator's contact gate causes the falls.
 It also reports when each fall came and which leg the gait clock had in its swing window
 then, and, for the starts with one failed foot, when that foot first attached (its
-redraw at a later touchdown). ``--set`` overrides the evaluation env as in ``magwarp
+redraw at a later touchdown), and how high each leg's swings go: per world, the highest
+its foot's lowest point rose while the clock had it in a swing window (before any fall),
+as quartiles over the worlds, beside the lift-off height that re-arms a draw.
+``--set`` overrides the evaluation env as in ``magwarp
 eval`` (``--set sim.settle_steps=10``).
 """
 
@@ -64,6 +67,8 @@ def probe(
     # the clock's swing flags at the fall (the env's clock: it may run ahead of ep_time)
     swing_now = wp.to_torch(env.buf.swing)
     swing_at_fall = torch.zeros_like(swing_now)
+    min_gap = wp.to_torch(env.adhesion.min_gap)
+    swing_top = torch.zeros(worlds, len(LEG_NAMES), device=attached.device)
     with torch.inference_mode():
         for k in range(env.max_episode_steps):
             actions, contact_prob, *rest = controller.act(env)
@@ -72,10 +77,14 @@ def probe(
             fell_now = (env.fell != 0) & (fell_step == never)
             fell_step = torch.where(fell_now, torch.full_like(fell_step, k + 1), fell_step)
             swing_at_fall = torch.where(fell_now.unsqueeze(1), swing_now, swing_at_fall)
+            # the step's swing window and gap, from before this step's resets
+            lifting = (fell_step == never).unsqueeze(1) & (swing_now != 0)
+            swing_top = torch.where(lifting, torch.maximum(swing_top, min_gap), swing_top)
             # a fallen world is reset (placed anew): only its first episode counts
             live = (fell_step == never).unsqueeze(1) & (attached != 0) & (attach_step == never)
             attach_step = torch.where(live, torch.full_like(attach_step, k + 1), attach_step)
     fell_step, attach_step = fell_step.cpu(), attach_step.cpu()  # the one host read
+    swing_top_mm = swing_top.cpu().double().numpy() * 1000.0
     swing_at_fall = swing_at_fall.cpu().numpy() != 0
     fell = fell_step < never
     dt = float(env.control_dt)
@@ -92,14 +101,22 @@ def probe(
         only = (n_failed == 1) & failed0[:, j]
         first = attach_step[only, j]
         redrawn = first[first < never].double().numpy() * dt
+        top = swing_top_mm[only.numpy(), j]
         by_foot[name] = {"episodes": int(only.sum()), "fell": int((fell & only).sum()),
                          "attached_later": int(redrawn.size),
                          "median_first_attach_s": round(float(np.median(redrawn)), 3)
-                         if redrawn.size else None}  # fmt: skip
+                         if redrawn.size else None,
+                         "median_swing_top_mm": round(float(np.median(top)), 2)
+                         if top.size else None}  # fmt: skip
+    quartiles = {name: [round(float(v), 2) for v in np.quantile(swing_top_mm[:, j],
+                                                                (0.25, 0.5, 0.75))]
+                 for j, name in enumerate(LEG_NAMES)}  # fmt: skip
     return {"policy": policy, "worlds": worlds, "p_attach": p_attach, "horizon_s": horizon_s,
             "contact": contact, "seed": seed, "overrides": list(overrides),
             "fell": int(fell.sum()), "fall_times_s": sorted(round(float(t), 3) for t in fell_t),
             "falls_by_leg_in_swing": by_swing,
+            "liftoff_height_mm": round(cfg.adhesion.liftoff_height * 1000.0, 3),
+            "swing_top_mm_quartiles": quartiles,
             "by_failed_placement_draws": by_count, "by_single_failed_foot": by_foot}  # fmt: skip
 
 
@@ -115,6 +132,10 @@ def summary(res: dict[str, Any]) -> str:
         lines.append(f"  only {foot} failed: {g['fell']} of {g['episodes']} fell{later}")
     swing = ", ".join(f"{leg} {n}" for leg, n in res["falls_by_leg_in_swing"].items())
     lines.append(f"  falls by the leg in its swing window then: {swing}")
+    tops = ", ".join(f"{leg} {q[0]:g} / {q[1]:g} / {q[2]:g}"
+                     for leg, q in res["swing_top_mm_quartiles"].items())  # fmt: skip
+    lines.append(f"  highest swing per world [mm], quartiles (lift-off "
+                 f"{res['liftoff_height_mm']:g} mm): {tops}")  # fmt: skip
     return "\n".join(lines)
 
 

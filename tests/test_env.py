@@ -487,3 +487,44 @@ def test_evaluation_never_forces_a_release():
     assert cfg.exploration.forced_release == 0.0
     with pytest.raises(ConfigError, match="forced_release"):
         ExplorationSettings(forced_release=1.5)
+
+
+def test_swing_clearance_judges_a_low_swing_foot_as_touching_in_the_env_reward():
+    """``env.reward.swing_clearance``: the env's R_g is the twin's R_g of the contact flags
+    in which every swing-window foot at most 4 mm above the surface touches, step by step
+    under random joint actions (some swing feet hover below 4 mm off the surface)."""
+    from magwarp.kernels.reference.rewards import (
+        TERM_INDEX,
+        r_gait,
+        swing_clearance_contact_ref,
+    )
+
+    from magwarp.config import RewardSettings
+
+    reward = RewardSettings(swing_clearance=0.004)
+    env = make_env(16, theta_deg=0.0, commands=CommandSettings(standing_fraction=0.0),
+                   reward=reward)  # fmt: skip
+    env.reset()
+    params = reward.params()
+    gen = torch.Generator().manual_seed(0)
+    changed = 0
+    for _ in range(round(0.8 / env.control_dt)):
+        a = torch.rand(env.num_worlds, 16, generator=gen) * 1.2 - 0.6
+        a[:, 12:] = 0.0
+        env.step(a)
+        live = env.done.numpy() == 0
+        contact, gap = env.adhesion.contact.numpy(), env.adhesion.min_gap.numpy()
+        phase, command = env.buf.phase.numpy(), env.buf.command.numpy()
+        judged = swing_clearance_contact_ref(phase, command, contact, gap, 0.004)
+        want = r_gait(phase, judged, command, params)
+        got = env.terms.numpy()[:, TERM_INDEX["g"]]
+        np.testing.assert_allclose(got[live], want[live], rtol=0, atol=1e-6)
+        changed += int((judged != contact)[live].sum())
+    assert changed > 0
+
+
+def test_swing_clearance_out_of_range_is_a_config_error():
+    from magwarp.config import RewardSettings
+
+    with pytest.raises(ConfigError, match="swing_clearance"):
+        make_env(1, reward=RewardSettings(swing_clearance=-0.001))

@@ -534,3 +534,50 @@ def test_params_are_hashable_for_the_kernel_cache():
     d["foot_vel"] = fv
     t, _, _ = run_kernel(d, p)
     assert t[0, IDX["fs"]] == pytest.approx(5.0 * 4 * 0.01, rel=1e-5)
+
+
+# ------------------------------------------------------------ env.reward.swing_clearance
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_swing_clearance_contact_matches_its_twin_on_random_inputs(seed):
+    from magwarp.kernels.rewards import swing_clearance_contact
+
+    rng = np.random.default_rng(seed)
+    W, clearance = 400, 0.004
+    phase = rng.uniform(-20.0, 20.0, (W, 4)).astype(np.float32)
+    cmd = rng.uniform(-0.4, 0.4, (W, 3)).astype(np.float32)
+    cmd[rng.random(W) < 0.25] = 0.0  # standing: no leg in swing
+    contact = (rng.random((W, 4)) < 0.4).astype(np.int32)
+    min_gap = rng.uniform(-0.001, 0.01, (W, 4)).astype(np.float32)
+    want = ref.swing_clearance_contact_ref(phase, cmd, contact, min_gap, clearance)
+    out = wp.zeros((W, 4), dtype=wp.int32, device=DEVICE)
+    swing_clearance_contact(
+        wp.array(phase, dtype=wp.float32, device=DEVICE),
+        wp.array(cmd, dtype=wp.vec3, device=DEVICE),
+        wp.array(contact, dtype=wp.int32, device=DEVICE),
+        wp.array(min_gap, dtype=wp.float32, device=DEVICE),
+        clearance,
+        out,
+    )
+    np.testing.assert_array_equal(out.numpy(), want)
+    # the meaning: only a low swing foot off the surface changes, to touching
+    swing = ref.swing_mask(phase, cmd, RewardParams.default())
+    changed = want != contact
+    np.testing.assert_array_equal(changed, swing & (contact == 0) & (min_gap <= clearance))
+    assert changed.any() and (swing & (contact == 0) & ~changed).any()
+
+
+def test_swing_clearance_pays_r_gait_only_for_a_swing_above_the_clearance():
+    params = RewardParams.default()
+    walk = np.float32([[0.3, 0.0, 0.0]] * 3)
+    quarter = np.float32(0.25 * np.pi)
+    # RR in its swing window, the other three in stance and touching
+    phase = np.array([[quarter, np.pi, 1.5 * np.pi, 0.75 * np.pi]] * 3, dtype=np.float32)
+    contact = np.array([[0, 1, 1, 1]] * 3, dtype=np.int32)  # RR off the surface...
+    min_gap = np.array([[0.001, 0, 0, 0], [0.0035, 0, 0, 0], [0.006, 0, 0, 0]], np.float32)
+    judged = ref.swing_clearance_contact_ref(phase, walk, contact, min_gap, 0.004)
+    g = ref.r_gait(phase, judged, walk, params)
+    # ...by 1 mm and 3.5 mm (below the clearance: judged touching) and 6 mm (above)
+    assert g.tolist() == [2 * params.g_scale, 2 * params.g_scale, 4 * params.g_scale]
+    assert ref.r_gait(phase, contact, walk, params).tolist() == [4 * params.g_scale] * 3

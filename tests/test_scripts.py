@@ -75,6 +75,12 @@ def test_placement_probe_groups_the_starts_by_failed_draws(contact):
     all_ok = mod.probe("pretrained", 4, 1.0, 0.1, contact)
     assert all_ok["by_failed_placement_draws"]["0"]["episodes"] == 4
     assert all(g["episodes"] == 0 for g in all_ok["by_single_failed_foot"].values())
+    assert all_ok["liftoff_height_mm"] == 3.0
+    tops = all_ok["swing_top_mm_quartiles"]
+    assert list(tops) == ["RR", "FR", "RL", "FL"]
+    # 0.1 s of the first (RR's) window: only RR has swung, and no foot sinks 1 mm
+    assert all(-1.0 < q[0] <= q[1] <= q[2] < 80.0 for q in tops.values())
+    assert all(q == [0.0, 0.0, 0.0] for leg, q in tops.items() if leg != "RR")
 
 
 def test_placement_probe_bad_input_exit_2(capsys):

@@ -237,6 +237,22 @@ def swing_mask(phase: np.ndarray, command: np.ndarray, params: RewardParams) -> 
     return swing
 
 
+def swing_clearance_contact_ref(
+    phase: np.ndarray,
+    command: np.ndarray,
+    contact: np.ndarray,
+    min_gap: np.ndarray,
+    clearance: float,
+) -> np.ndarray:
+    """(W, 4) int32: the contact flags with every swing-window foot whose lowest point is
+    at most ``clearance`` [m] above the surface counted as touching (default variant's
+    swing test)."""
+    swing = swing_mask(phase, command, RewardParams.default())
+    low = _f32(min_gap) <= np.float32(clearance)
+    c = np.asarray(contact) != 0
+    return (c | (swing & low)).astype(np.int32)
+
+
 def track_scale(kappa: float, params: RewardParams) -> float:
     """(1.5 - 0.5 kappa) for R_lv, R_av."""
     return params.kappa_track_a + params.kappa_track_b * kappa
