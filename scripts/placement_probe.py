@@ -1,7 +1,8 @@
 """Diagnostic: which episode starts end in a fall, and does the estimator's contact gate matter?
 
-    python scripts/placement_probe.py --policy pretrained --worlds 200 --p-attach 0.85 \\
-        --horizon 2 [--contact estimator|sim] [--seed 0] [--set KEY=VALUE] [--json out.json]
+    python scripts/placement_probe.py [--policy pretrained | --controller mpc] --worlds 200 \\
+        --p-attach 0.85 --horizon 2 [--contact estimator|sim] [--seed 0] [--set KEY=VALUE] \\
+        [--json out.json]
 
 Runs one batch of ``--worlds`` episodes of a policy on the wall in the evaluation's env
 (``magwarp eval``'s settings and seed) for ``--horizon`` seconds, and counts the falls
@@ -32,6 +33,7 @@ def probe(
     contact: str,
     seed: int = 0,
     overrides: tuple[str, ...] = (),
+    controller: str | None = None,
 ) -> dict[str, Any]:
     """Falls of one batch, by failed placement draws, by the single failed foot and by the
     leg in swing when they came; the single failed foot's first attachment."""
@@ -48,13 +50,15 @@ def probe(
     )
     from magwarp.robot import LEG_NAMES
 
+    if controller is not None:
+        policy = None
     opts = EvalOptions(episodes=worlds, worlds=worlds, horizon_s=horizon_s,
-                       p_attach=(p_attach,), device="cpu", policy=policy, seed=seed,
-                       overrides=tuple(overrides))  # fmt: skip
-    controller = make_controller(None, policy)
-    cfg = eval_env_config(controller.base_env_config(), opts, controller.standing, 90.0, p_attach)
+                       p_attach=(p_attach,), device="cpu", controller=controller,
+                       policy=policy, seed=seed, overrides=tuple(overrides))  # fmt: skip
+    ctrl = make_controller(controller, policy)
+    cfg = eval_env_config(ctrl.base_env_config(), opts, ctrl.standing, 90.0, p_attach)
     env = ClimbEnv(cfg)
-    controller.bind(env)
+    ctrl.bind(env)
     set_condition(env, 90.0, p_attach)
     env.reset()
     failed0 = (wp.to_torch(env.adhesion.draw_ok) == 0).cpu()
@@ -71,7 +75,7 @@ def probe(
     swing_top = torch.zeros(worlds, len(LEG_NAMES), device=attached.device)
     with torch.inference_mode():
         for k in range(env.max_episode_steps):
-            actions, contact_prob, *rest = controller.act(env)
+            actions, contact_prob, *rest = ctrl.act(env)
             env.step(actions, contact_prob=contact_prob if contact == "estimator" else None,
                      feedforward=rest[0] if rest else None)  # fmt: skip
             fell_now = (env.fell != 0) & (fell_step == never)
@@ -111,7 +115,8 @@ def probe(
     quartiles = {name: [round(float(v), 2) for v in np.quantile(swing_top_mm[:, j],
                                                                 (0.25, 0.5, 0.75))]
                  for j, name in enumerate(LEG_NAMES)}  # fmt: skip
-    return {"policy": policy, "worlds": worlds, "p_attach": p_attach, "horizon_s": horizon_s,
+    return {"policy": policy, "controller": controller, "worlds": worlds, "p_attach": p_attach,
+            "horizon_s": horizon_s,
             "contact": contact, "seed": seed, "overrides": list(overrides),
             "fell": int(fell.sum()), "fall_times_s": sorted(round(float(t), 3) for t in fell_t),
             "falls_by_leg_in_swing": by_swing,
@@ -144,6 +149,8 @@ def main(argv: list[str] | None = None) -> int:
 
     ap = scripting.OneLineParser(prog="placement_probe", description=__doc__.splitlines()[0])
     ap.add_argument("--policy", default="pretrained")
+    ap.add_argument("--controller", choices=("hold", "mpc"), default=None,
+                    help="probe this controller instead of --policy")  # fmt: skip
     ap.add_argument("--worlds", type=int, default=200)
     ap.add_argument("--p-attach", type=float, default=0.85)
     ap.add_argument("--horizon", type=float, default=2.0)
@@ -159,8 +166,9 @@ def main(argv: list[str] | None = None) -> int:
         if a.worlds < 1 or not 0.0 <= a.p_attach <= 1.0 or a.horizon <= 0.0:
             raise ValueError("need --worlds >= 1, --p-attach in [0, 1], --horizon > 0")
         return probe(
-            a.policy, a.worlds, a.p_attach, a.horizon, a.contact, a.seed, tuple(a.overrides)
-        )
+            a.policy, a.worlds, a.p_attach, a.horizon, a.contact, a.seed,
+            tuple(a.overrides), a.controller,
+        )  # fmt: skip
 
     return scripting.report_or_exit_code(ap.prog, work, a.json, summary)
 

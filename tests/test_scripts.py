@@ -102,3 +102,11 @@ def test_placement_probe_times_the_single_failed_foots_redraw(tmp_path):
         when = g["median_first_attach_s"]
         assert (when is None) == (g["attached_later"] == 0)
         assert when is None or 0.0 < when <= 1.0
+
+
+def test_placement_probe_of_the_hold_controller_sees_no_swing_lift_off():
+    res = _placement_probe().probe("pretrained", 3, 1.0, 0.3, "sim", controller="hold")
+    assert res["controller"] == "hold" and res["policy"] is None
+    assert res["fell"] == 0
+    # the hold controller keeps every foot down: no swing clears the contact tolerance
+    assert all(q[2] < 0.5 for q in res["swing_top_mm_quartiles"].values())
