@@ -14,7 +14,8 @@ It also reports when each fall came and which leg the gait clock had in its swin
 then, and, for the starts with one failed foot, when that foot first attached (its
 redraw at a later touchdown), and how high each leg's swings go: per world, the highest
 its foot's lowest point rose while the clock had it in a swing window (before any fall),
-as quartiles over the worlds, beside the lift-off height that re-arms a draw.
+as quartiles over the worlds, beside the lift-off height that re-arms a draw, and the
+share of each leg's swing-window steps with its EPM on and with its foot in contact.
 ``--set`` overrides the evaluation env as in ``magwarp
 eval`` (``--set sim.settle_steps=10``).
 """
@@ -73,6 +74,9 @@ def probe(
     swing_at_fall = torch.zeros_like(swing_now)
     min_gap = wp.to_torch(env.adhesion.min_gap)
     swing_top = torch.zeros(worlds, len(LEG_NAMES), device=attached.device)
+    # per leg, over the live worlds' swing-window steps: how many, with the EPM on, in contact
+    epm_on, touching = wp.to_torch(env.adhesion.epm_on), wp.to_torch(env.adhesion.contact)
+    swing_counts = torch.zeros(3, len(LEG_NAMES), device=attached.device)
     with torch.inference_mode():
         for k in range(env.max_episode_steps):
             actions, contact_prob, *rest = ctrl.act(env)
@@ -84,11 +88,14 @@ def probe(
             # the step's swing window and gap, from before this step's resets
             lifting = (fell_step == never).unsqueeze(1) & (swing_now != 0)
             swing_top = torch.where(lifting, torch.maximum(swing_top, min_gap), swing_top)
+            swing_counts += torch.stack([lifting, lifting & (epm_on != 0),
+                                         lifting & (touching != 0)]).sum(1)  # fmt: skip
             # a fallen world is reset (placed anew): only its first episode counts
             live = (fell_step == never).unsqueeze(1) & (attached != 0) & (attach_step == never)
             attach_step = torch.where(live, torch.full_like(attach_step, k + 1), attach_step)
     fell_step, attach_step = fell_step.cpu(), attach_step.cpu()  # the one host read
     swing_top_mm = swing_top.cpu().double().numpy() * 1000.0
+    n_swing, n_on, n_touch = swing_counts.cpu().double().numpy()
     swing_at_fall = swing_at_fall.cpu().numpy() != 0
     fell = fell_step < never
     dt = float(env.control_dt)
@@ -112,6 +119,10 @@ def probe(
                          if redrawn.size else None,
                          "median_swing_top_mm": round(float(np.median(top)), 2)
                          if top.size else None}  # fmt: skip
+    per = np.maximum(n_swing, 1.0)
+    swing_steps = {name: {"steps": int(n_swing[j]), "epm_on": round(float(n_on[j] / per[j]), 4),
+                          "in_contact": round(float(n_touch[j] / per[j]), 4)}
+                   for j, name in enumerate(LEG_NAMES)}  # fmt: skip
     quartiles = {name: [round(float(v), 2) for v in np.quantile(swing_top_mm[:, j],
                                                                 (0.25, 0.5, 0.75))]
                  for j, name in enumerate(LEG_NAMES)}  # fmt: skip
@@ -122,6 +133,7 @@ def probe(
             "falls_by_leg_in_swing": by_swing,
             "liftoff_height_mm": round(cfg.adhesion.liftoff_height * 1000.0, 3),
             "swing_top_mm_quartiles": quartiles,
+            "swing_window_steps": swing_steps,
             "by_failed_placement_draws": by_count, "by_single_failed_foot": by_foot}  # fmt: skip
 
 
@@ -141,6 +153,9 @@ def summary(res: dict[str, Any]) -> str:
                      for leg, q in res["swing_top_mm_quartiles"].items())  # fmt: skip
     lines.append(f"  highest swing per world [mm], quartiles (lift-off "
                  f"{res['liftoff_height_mm']:g} mm): {tops}")  # fmt: skip
+    share = ", ".join(f"{leg} {g['epm_on']:.0%} / {g['in_contact']:.0%}"
+                      for leg, g in res["swing_window_steps"].items())  # fmt: skip
+    lines.append(f"  swing-window steps with the EPM on / in contact: {share}")
     return "\n".join(lines)
 
 

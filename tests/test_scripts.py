@@ -78,9 +78,13 @@ def test_placement_probe_groups_the_starts_by_failed_draws(contact):
     assert all_ok["liftoff_height_mm"] == 3.0
     tops = all_ok["swing_top_mm_quartiles"]
     assert list(tops) == ["RR", "FR", "RL", "FL"]
-    # 0.1 s of the first (RR's) window: only RR has swung, and no foot sinks 1 mm
+    # 0.1 s of the first window, FL's: only FL has swung, and no foot sinks 1 mm
     assert all(-1.0 < q[0] <= q[1] <= q[2] < 80.0 for q in tops.values())
-    assert all(q == [0.0, 0.0, 0.0] for leg, q in tops.items() if leg != "RR")
+    assert all(q == [0.0, 0.0, 0.0] for leg, q in tops.items() if leg != "FL")
+    steps = all_ok["swing_window_steps"]
+    assert steps["FL"]["steps"] > 0 and all(g["steps"] == 0 for leg, g in steps.items()
+                                            if leg != "FL")  # fmt: skip
+    assert 0.0 <= steps["FL"]["epm_on"] <= 1.0 and 0.0 <= steps["FL"]["in_contact"] <= 1.0
 
 
 def test_placement_probe_bad_input_exit_2(capsys):
@@ -110,3 +114,8 @@ def test_placement_probe_of_the_hold_controller_sees_no_swing_lift_off():
     assert res["fell"] == 0
     # the hold controller keeps every foot down: no swing clears the contact tolerance
     assert all(q[2] < 0.5 for q in res["swing_top_mm_quartiles"].values())
+    # 0.3 s: the clock's first window is FL's, and the hold controller keeps FL's magnet on
+    # and its foot down through it
+    steps = res["swing_window_steps"]
+    assert steps["FL"]["steps"] > 0 and steps["FL"]["epm_on"] == steps["FL"]["in_contact"] == 1
+    assert all(g["steps"] == 0 for leg, g in steps.items() if leg != "FL")
