@@ -528,11 +528,12 @@ def _swing_clearance_kernel(
     contact: wp.array2d[wp.int32],
     min_gap: wp.array2d[wp.float32],
     clearance: float,
+    literal: int,
     judged: wp.array2d[wp.int32],
 ):
     w, leg = wp.tid()
     c = contact[w, leg]
-    swing = _in_swing(phase[w, leg], _is_standing(command[w]), 0)
+    swing = _in_swing(phase[w, leg], _is_standing(command[w]), literal)
     if c == 0 and swing != 0 and min_gap[w, leg] <= clearance:
         c = 1
     judged[w, leg] = c
@@ -545,11 +546,12 @@ def swing_clearance_contact(
     min_gap: wp.array,
     clearance: float,
     judged: wp.array,
+    literal: bool = False,
 ) -> None:
     """The contact flags the reward judges when a swing must clear the surface.
 
-    A foot in its swing window (the default variant's test: none under the standing
-    command) counts as touching until its lowest point is more than ``clearance`` above
+    A foot in its swing window (the reward kernel's test: in the default variant none under
+    the standing command) counts as touching until its lowest point is more than ``clearance`` above
     the surface; every other flag is copied. With ``clearance`` at or above the adhesion
     model's lift-off height, R_g pays for a swing only when it re-arms the foot's draw
     (``env.reward.swing_clearance``, docs/rewards.md).
@@ -562,11 +564,12 @@ def swing_clearance_contact(
         min_gap: (W, 4) float32 lowest face point's height above the surface [m].
         clearance: [m] the height a swing foot's lowest point must exceed.
         judged: (W, 4) int32 output.
+        literal: the literal variant's swing windows (``RewardParams.literal_reading``).
     """
     wp.launch(
         _swing_clearance_kernel,
         dim=contact.shape,
-        inputs=[phase, command, contact, min_gap, float(clearance)],
+        inputs=[phase, command, contact, min_gap, float(clearance), int(literal)],
         outputs=[judged],
         device=contact.device,
     )

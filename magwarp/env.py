@@ -639,7 +639,8 @@ class ClimbEnv:
         clearance = self.cfg.reward.swing_clearance
         if clearance > 0.0:
             krew.swing_clearance_contact(phase, b.command, contact, self.adhesion.min_gap,
-                                         clearance, b.reward_contact)  # fmt: skip
+                                         clearance, b.reward_contact,
+                                         self.reward_params.literal_reading)  # fmt: skip
             contact = b.reward_contact
         krew.compute_rewards(
             self.reward_params, m["base_lin_vel_h"], m["base_ang_vel_h"], m["base_up"],

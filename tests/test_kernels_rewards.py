@@ -539,8 +539,8 @@ def test_params_are_hashable_for_the_kernel_cache():
 # ------------------------------------------------------------ env.reward.swing_clearance
 
 
-@pytest.mark.parametrize("seed", [0, 1])
-def test_swing_clearance_contact_matches_its_twin_on_random_inputs(seed):
+@pytest.mark.parametrize(("seed", "variant"), [(0, "default"), (1, "default"), (2, "literal")])
+def test_swing_clearance_contact_matches_its_twin_on_random_inputs(seed, variant):
     from magwarp.kernels.rewards import swing_clearance_contact
 
     rng = np.random.default_rng(seed)
@@ -550,7 +550,8 @@ def test_swing_clearance_contact_matches_its_twin_on_random_inputs(seed):
     cmd[rng.random(W) < 0.25] = 0.0  # standing: no leg in swing
     contact = (rng.random((W, 4)) < 0.4).astype(np.int32)
     min_gap = rng.uniform(-0.001, 0.01, (W, 4)).astype(np.float32)
-    want = ref.swing_clearance_contact_ref(phase, cmd, contact, min_gap, clearance)
+    params = VARIANTS[variant]
+    want = ref.swing_clearance_contact_ref(phase, cmd, contact, min_gap, clearance, params)
     out = wp.zeros((W, 4), dtype=wp.int32, device=DEVICE)
     swing_clearance_contact(
         wp.array(phase, dtype=wp.float32, device=DEVICE),
@@ -559,10 +560,11 @@ def test_swing_clearance_contact_matches_its_twin_on_random_inputs(seed):
         wp.array(min_gap, dtype=wp.float32, device=DEVICE),
         clearance,
         out,
+        params.literal_reading,
     )
     np.testing.assert_array_equal(out.numpy(), want)
     # the meaning: only a low swing foot off the surface changes, to touching
-    swing = ref.swing_mask(phase, cmd, RewardParams.default())
+    swing = ref.swing_mask(phase, cmd, params)
     changed = want != contact
     np.testing.assert_array_equal(changed, swing & (contact == 0) & (min_gap <= clearance))
     assert changed.any() and (swing & (contact == 0) & ~changed).any()

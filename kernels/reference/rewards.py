@@ -243,11 +243,12 @@ def swing_clearance_contact_ref(
     contact: np.ndarray,
     min_gap: np.ndarray,
     clearance: float,
+    params: RewardParams | None = None,
 ) -> np.ndarray:
     """(W, 4) int32: the contact flags with every swing-window foot whose lowest point is
-    at most ``clearance`` [m] above the surface counted as touching (default variant's
-    swing test)."""
-    swing = swing_mask(phase, command, RewardParams.default())
+    at most ``clearance`` [m] above the surface counted as touching (the swing test of
+    ``params``' variant; None = default)."""
+    swing = swing_mask(phase, command, params or RewardParams.default())
     low = _f32(min_gap) <= np.float32(clearance)
     c = np.asarray(contact) != 0
     return (c | (swing & low)).astype(np.int32)
