@@ -37,7 +37,8 @@ def probe(
     controller: str | None = None,
 ) -> dict[str, Any]:
     """Falls of one batch, by failed placement draws, by the single failed foot and by the
-    leg in swing when they came; the single failed foot's first attachment."""
+    leg in swing when they came; the single failed foot's first attachment; each leg's
+    highest swing and its swing-window steps with the EPM on and in contact."""
     import numpy as np
     import torch
     import warp as wp
@@ -85,13 +86,14 @@ def probe(
             fell_now = (env.fell != 0) & (fell_step == never)
             fell_step = torch.where(fell_now, torch.full_like(fell_step, k + 1), fell_step)
             swing_at_fall = torch.where(fell_now.unsqueeze(1), swing_now, swing_at_fall)
+            alive = (fell_step == never).unsqueeze(1)
             # the step's swing window and gap, from before this step's resets
-            lifting = (fell_step == never).unsqueeze(1) & (swing_now != 0)
+            lifting = alive & (swing_now != 0)
             swing_top = torch.where(lifting, torch.maximum(swing_top, min_gap), swing_top)
             swing_counts += torch.stack([lifting, lifting & (epm_on != 0),
                                          lifting & (touching != 0)]).sum(1)  # fmt: skip
             # a fallen world is reset (placed anew): only its first episode counts
-            live = (fell_step == never).unsqueeze(1) & (attached != 0) & (attach_step == never)
+            live = alive & (attached != 0) & (attach_step == never)
             attach_step = torch.where(live, torch.full_like(attach_step, k + 1), attach_step)
     fell_step, attach_step = fell_step.cpu(), attach_step.cpu()  # the one host read
     swing_top_mm = swing_top.cpu().double().numpy() * 1000.0
