@@ -17,7 +17,8 @@ Modules:
     commands      velocity-command sampling.
     feedforward   static gravity compensation of the stance legs (opt-in joint torques).
     magnets       forced magnet release in the clock's swing windows (a training aid).
-    gait          the clock's time: the episode time, or ahead of it to a failed foot's swing.
+    gait          the clock's time: the episode time, or ahead of it to a failed foot's swing;
+                  the clock's swing lift of the joint targets.
 """
 
 from __future__ import annotations
@@ -86,6 +87,8 @@ _EXPORTS: dict[str, str] = {
     # the gait time (a failed foot swings next)
     "advance_gait_time_ref": "reference.gait",
     "advance_gait_time": "gait",
+    "swing_lift_targets_ref": "reference.gait",
+    "swing_lift_targets": "gait",
     # rewards and termination
     "REWARD_TERMS": "reference.rewards",
     "RewardParams": "reference.rewards",

@@ -19,7 +19,7 @@ import warp as wp
 from .reference.gait import EDGE_NUDGE
 from .reference.observations import GAIT_PERIOD
 
-__all__ = ["advance_gait_time"]
+__all__ = ["advance_gait_time", "swing_lift_targets"]
 
 _EDGE_NUDGE = wp.constant(EDGE_NUDGE)
 
@@ -84,3 +84,67 @@ def advance_gait_time(
         outputs=[gait_time],
         device=gait_time.device,
     )
+
+
+@wp.kernel
+def _swing_lift_kernel(
+    gait_time: wp.array[wp.float32],
+    command: wp.array[wp.vec3],
+    ep_time: wp.array[wp.float32],
+    settle_time: float,
+    lift_dq: wp.array[wp.float32],
+    height: float,
+    period: float,
+    target: wp.array2d[wp.float32],
+):
+    w, k = wp.tid()
+    leg = k / 3
+    cmd = command[w]
+    if cmd[0] == 0.0 and cmd[1] == 0.0 and cmd[2] == 0.0:
+        return
+    if ep_time[w] < settle_time:
+        return
+    # the clock's phase phi_i / 2 pi of kernels.observations; swing while it is in (0, 1/4)
+    frac = gait_time[w] / period + float(leg + 1) * 0.25
+    frac = frac - wp.floor(frac)
+    if frac > 0.0 and frac < 0.25:
+        target[w, k] = target[w, k] + height * wp.sin(wp.pi * frac * 4.0) * lift_dq[k]
+
+
+def swing_lift_targets(
+    gait_time: wp.array,
+    command: wp.array,
+    ep_time: wp.array,
+    settle_time: float,
+    lift_dq: wp.array,
+    height: float,
+    target: wp.array,
+    period: float = GAIT_PERIOD,
+) -> None:
+    """Add the clock's swing lift to the joint targets, in place (``env.sim.swing_lift``).
+
+    In leg i's swing window (the clock's phase in (0, pi/2)) its three targets move by
+    ``height * sin(pi u) * lift_dq[3i:3i+3]``, u in (0, 1) the window's progress: with
+    ``lift_dq`` the joint motion per metre of ankle lift along the base's z (the surface
+    normal), computed at the nominal pose, the foot rises about ``height`` at mid-swing.
+    A world with a zero (standing) command, or in the settle steps (``ep_time <
+    settle_time``), gets no lift.
+
+    Args:
+        gait_time: (W,) float32 gait time [s] at the step's start.
+        command: (W,) vec3 velocity command (vx, vy, wz).
+        ep_time: (W,) float32 episode time [s] at the step's start.
+        settle_time: no lift while ``ep_time`` is below it [s].
+        lift_dq: (12,) float32 joint motion per metre of lift [rad/m], leg-major.
+        height: peak lift [m].
+        target: (W, 12) float32 joint targets [rad] (in/out).
+        period: gait period T [s].
+    """
+    wp.launch(
+        _swing_lift_kernel,
+        dim=target.shape,
+        inputs=[gait_time, command, ep_time, float(settle_time), lift_dq, float(height),
+                float(period)],
+        outputs=[target],
+        device=target.device,
+    )  # fmt: skip

@@ -76,10 +76,19 @@ class SimConfig:
     held one (kernels.gait; docs/results.md, "A failed foot swings next"). The clock reads
     the sim's draw outcome: on hardware that needs a pad that senses its own hold. Off: the
     paper's clock, phi_i = 2 pi t / T + (pi/2) i from the episode time."""
+    swing_lift: float = 0.0
+    """[m] Beyond the paper: a swing prior added to the policy's joint targets. In each
+    leg's swing window (a non-zero command, after the settle steps) its targets move along
+    the joint direction that lifts the ankle from the surface at the nominal pose, by
+    sin(pi u) times this height, u the window's progress (kernels.gait). The policy's
+    actions are residuals around a step instead of around a standing pose. 0: the paper's
+    action space (docs/env.md, "Swing lift")."""
 
     def __post_init__(self) -> None:
         if self.settle_steps < 0:
             raise ConfigError(f"env.sim.settle_steps must be >= 0, got {self.settle_steps}")
+        if not math.isfinite(self.swing_lift) or not 0.0 <= self.swing_lift <= 0.05:
+            raise ConfigError(f"env.sim.swing_lift must be in [0, 0.05] m, got {self.swing_lift}")
 
 
 @dataclass(frozen=True)

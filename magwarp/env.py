@@ -23,7 +23,7 @@ import torch
 import warp as wp
 
 from magwarp.config import EnvConfig, patch_rects
-from magwarp.control.kinematics import quat_to_matrix
+from magwarp.control.kinematics import LegKinematics, quat_to_matrix
 from magwarp.errors import ConfigError, DeviceError
 from magwarp.kernels import adhesion as kadh
 from magwarp.kernels import commands as kcmd
@@ -262,6 +262,8 @@ class ClimbEnv:
             self._patches = wp.array(patches.reshape(-1, 4), dtype=wp.vec4, device=self.device)
             self._patch_world = wp.full(len(patches), -1, dtype=wp.int32, device=self.device)
             self._nominal_q = wp.array(self.rl.nominal_q.astype(np.float32), dtype=wp.float32)
+            lift = LegKinematics.from_params(self.robot).lift_direction()
+            self._lift_dq = wp.array(lift.astype(np.float32), dtype=wp.float32)
             krng.seed_rng(cfg.seed, self.buf.rng)
             self.forced_release_worlds = round(cfg.exploration.forced_release * W)
             forced = np.zeros(W, dtype=np.int32)
@@ -587,6 +589,10 @@ class ClimbEnv:
             actions, self._nominal_q, sim.action_scale, sim.action_clip, b.act, b.act_prev,
             b.act_prev2, b.magnet, b.target, b.target_prev, b.target_hist,
         )  # fmt: skip
+        if sim.swing_lift > 0.0:
+            settle = (sim.settle_steps - 0.5) * self.control_dt if sim.settle_steps > 0 else 0.0
+            kgait.swing_lift_targets(b.gait_time, b.command, b.ep_time, settle, self._lift_dq,
+                                     sim.swing_lift, b.target)  # fmt: skip
         magnet = b.magnet  # the command the adhesion model and the feed-forward receive
         if self.forced_release_worlds:
             kmag.forced_release(b.magnet, b.gait_time, self.control_dt, b.command, self._forced,

@@ -90,6 +90,7 @@ def policy_metadata(ckpt: dict[str, Any], env_cfg, config_text: str, ablation, p
                     source: Path) -> dict[str, str]:  # fmt: skip
     """The export metadata (string values; JSON for structured ones)."""
     from magwarp import __version__
+    from magwarp.control.kinematics import LegKinematics
     from magwarp.kernels.reference.observations import observation_layout
     from magwarp.robot import JOINT_NAMES, load_params, nominal_joint_angles
 
@@ -97,6 +98,7 @@ def policy_metadata(ckpt: dict[str, Any], env_cfg, config_text: str, ablation, p
     layout = observation_layout(obs.history, obs.filter_alpha)
     sim, adh = env_cfg.sim, env_cfg.adhesion
     control_dt = sim.physics_dt * sim.decimation
+    lift_dq = LegKinematics.from_params(load_params()).lift_direction()
     meta: dict[str, Any] = {
         "format": METADATA_FORMAT,
         "magwarp_version": __version__,
@@ -117,6 +119,8 @@ def policy_metadata(ckpt: dict[str, Any], env_cfg, config_text: str, ablation, p
         "gravity_feedforward": bool(sim.gravity_feedforward),
         "settle_steps": int(sim.settle_steps),
         "failed_foot_swings_next": bool(sim.failed_foot_swings_next),
+        "swing_lift": float(sim.swing_lift),
+        "swing_lift_dq": json.dumps([float(v) for v in lift_dq]),
         "control_dt": control_dt,
         "control_rate_hz": 1.0 / control_dt,
         "magnet_threshold": 0.5,

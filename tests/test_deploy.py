@@ -309,3 +309,32 @@ def test_missing_or_broken_onnx_file_is_one_line(model, tmp_path, capsys):
             main(["eval", "--policy", str(path), "--episodes", "1"])
         err = capsys.readouterr().err.strip()
         assert e.value.code == 2 and len(err.splitlines()) == 1 and needle in err, err
+
+
+def test_runtime_adds_the_envs_swing_lift_to_its_joint_targets(tmp_path, torch_one_thread):
+    """A policy trained with ``sim.swing_lift``: its export carries the lift, and the
+    runtime's joint targets are the env's, lift included, step by step."""
+    ckpt = random_checkpoint(tmp_path / "lift.pt", seed=2)
+    saved = torch.load(ckpt, map_location="cpu", weights_only=False)
+    config = json.loads(saved["extra"]["config"])
+    config["config"]["env"]["sim"]["swing_lift"] = 0.02
+    saved["extra"]["config"] = json.dumps(config)
+    torch.save(saved, ckpt)
+    main(["export", "--policy", str(ckpt), "--out", str(tmp_path / "lift.onnx")])
+    model = {"ckpt": ckpt, "onnx": tmp_path / "lift.onnx"}
+    env, _pc, oc = _env_and_controllers(model)
+    assert env.cfg.sim.swing_lift == 0.02 and oc.runtime.info.swing_lift == 0.02
+    env.reset()
+    nominal = oc.runtime.info.nominal_q
+    diff, lifted = 0.0, 0
+    for _ in range(50):
+        actions, contact = oc.act(env)
+        env.step(actions, contact_prob=contact)
+        live = env.done.numpy() == 0  # an ended world's targets are reset
+        got = oc.last.joint_targets[live]
+        diff = max(diff, float(np.abs(got - env.buf.target.numpy()[live]).max(initial=0.0)))
+        plain = nominal + 0.5 * np.clip(oc.last.actions[live, :12], -4, 4)
+        settling = np.all(got == nominal, axis=1)  # the settle step: nominal, no lift
+        lifted += int(((np.abs(got - plain) > 1e-3).any(axis=1) & ~settling).sum())
+    assert diff <= TOL
+    assert lifted > 20  # the lift is there, not only equal on both sides

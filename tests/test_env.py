@@ -528,3 +528,39 @@ def test_swing_clearance_out_of_range_is_a_config_error():
 
     with pytest.raises(ConfigError, match="swing_clearance"):
         make_env(1, reward=RewardSettings(swing_clearance=-0.001))
+
+
+def test_swing_lift_steps_each_foot_past_the_liftoff_height_and_the_robot_stays():
+    """``env.sim.swing_lift``: on the wall (with the gravity feed-forward, so that nominal
+    joint actions hold the robot on three legs), the swing magnet off and no lift, no foot
+    rises past the 3 mm lift-off height; with a 2 cm lift every foot does in its window
+    (so its next touchdown draws again) and lands, and the robot stays on the wall."""
+    peaks = {}
+    for lift in (0.0, 0.02):
+        sim = dataclasses.replace(SimConfig(), swing_lift=lift, gravity_feedforward=True)
+        env = make_env(2, theta_deg=90.0, p_attach=1.0, sim=sim,
+                       commands=CommandSettings(standing_fraction=0.0))  # fmt: skip
+        env.reset()
+        peak = np.zeros((2, 4))
+        rearmed = np.zeros((2, 4), bool)
+        done = np.zeros(2, bool)
+        for _ in range(round(1.3 / env.control_dt)):
+            a = hold_actions(env, 1.0)
+            a[:, 12:] = 1.0 - torch.from_numpy(env.buf.swing.numpy().astype(np.float32))
+            env.step(a)
+            peak = np.maximum(peak, env.adhesion.min_gap.numpy())
+            rearmed |= env.adhesion.armed.numpy() != 0
+            done |= env.done.numpy() != 0
+        assert not done.any()
+        peaks[lift] = peak
+        if lift > 0.0:
+            assert rearmed.all()
+            # a cycle later every foot but the one in its window again is held
+            assert env.adhesion.attached.numpy().sum() >= 6
+    assert peaks[0.0].max() < 2e-3
+    assert peaks[0.02].min() > 3e-3
+
+
+def test_swing_lift_out_of_range_is_a_config_error():
+    with pytest.raises(ConfigError, match="swing_lift"):
+        SimConfig(swing_lift=0.2)

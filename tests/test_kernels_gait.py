@@ -8,8 +8,13 @@ import itertools
 import numpy as np
 import pytest
 import warp as wp
-from magwarp.kernels.gait import advance_gait_time
-from magwarp.kernels.reference.gait import advance_gait_time_ref, failed_draw, swing_window_f32
+from magwarp.kernels.gait import advance_gait_time, swing_lift_targets
+from magwarp.kernels.reference.gait import (
+    advance_gait_time_ref,
+    failed_draw,
+    swing_lift_targets_ref,
+    swing_window_f32,
+)
 from magwarp.kernels.reference.magnets import clock_swing_f32
 
 wp.config.quiet = True
@@ -120,3 +125,57 @@ def test_the_swinging_foot_failed_or_a_failure_mid_window_does_not_cut_a_swing()
     # a foot that has lifted since its failed draw (armed) is not a failed foot
     lifted = _walk(np.array([[0, 1, 1, 1]], np.int32), np.array([[1, 0, 0, 0]], np.int32), 1)
     np.testing.assert_allclose(lifted, [DT])
+
+
+def _lift_kernel(t, command, ep_time, settle, dq, height, target):
+    cpu = "cpu"
+    out = wp.array(np.asarray(target, dtype=np.float32), dtype=wp.float32, device=cpu)
+    swing_lift_targets(
+        wp.array(np.asarray(t, dtype=np.float32), dtype=wp.float32, device=cpu),
+        wp.array(np.asarray(command, dtype=np.float32), dtype=wp.vec3, device=cpu),
+        wp.array(np.asarray(ep_time, dtype=np.float32), dtype=wp.float32, device=cpu),
+        settle, wp.array(np.asarray(dq, dtype=np.float32), dtype=wp.float32, device=cpu),
+        height, out,
+    )  # fmt: skip
+    return out.numpy()
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_swing_lift_targets_matches_its_twin_on_random_inputs(seed):
+    rng = np.random.default_rng(seed)
+    W = 800
+    t = rng.uniform(0.0, 12.0, W).astype(np.float32)
+    command = rng.uniform(-0.3, 0.3, (W, 3)).astype(np.float32)
+    command[rng.random(W) < 0.2] = 0.0
+    ep_time = rng.uniform(0.0, 0.1, W).astype(np.float32)
+    dq = rng.normal(0.0, 5.0, 12).astype(np.float32)
+    target = rng.normal(0.0, 0.5, (W, 12)).astype(np.float32)
+    height = float(rng.uniform(0.005, 0.04))
+    got = _lift_kernel(t, command, ep_time, 0.01, dq, height, target)
+    want = swing_lift_targets_ref(t, command, ep_time, 0.01, dq, height, target)
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    moved = np.abs(got - target).reshape(W, 4, 3).max(axis=2) > 1e-7  # (W, 4)
+    # only one leg lifts at a time, only moving worlds past the settle time, and some do
+    assert moved.sum(axis=1).max() == 1
+    assert not moved[~np.any(command != 0.0, axis=1)].any()
+    assert not moved[ep_time < 0.01].any()
+    assert moved.sum() > W // 4
+
+
+def test_swing_lift_raises_the_swing_ankle_by_the_height_at_mid_swing():
+    from magwarp.control.kinematics import LegKinematics
+    from magwarp.robot import load_params
+
+    kin = LegKinematics.from_params(load_params())
+    q_nom = kin.nominal_q.reshape(12).astype(np.float32)
+    # mid-swing of each leg: leg l swings in window 3 - l of the 1.2 s cycle
+    t = np.array([(3 - leg + 0.5) * 0.3 for leg in range(4)], dtype=np.float32)
+    command = np.tile(np.array([0.1, 0.0, 0.0], dtype=np.float32), (4, 1))
+    got = _lift_kernel(t, command, np.ones(4), 0.0, kin.lift_direction(), 0.02,
+                       np.tile(q_nom, (4, 1)))  # fmt: skip
+    for leg in range(4):
+        rise = kin.fk(got[leg].reshape(4, 3)) - kin.fk(kin.nominal_q)
+        np.testing.assert_allclose(rise[leg, 2], 0.02, atol=5e-4)
+        assert np.abs(rise[leg, :2]).max() < 2e-3
+        others = np.delete(np.arange(4), leg)
+        np.testing.assert_allclose(rise[others], 0.0, atol=1e-6)

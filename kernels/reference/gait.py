@@ -64,3 +64,29 @@ def advance_gait_time_failed(
     short = swing_window_f32(t_jump, period) != target
     t_jump = np.where(short, t_jump + f32(EDGE_NUDGE) * f32(period), t_jump)
     return np.where(jump, t_jump, t).astype(f32)
+
+
+def swing_lift_targets_ref(
+    gait_time: np.ndarray,
+    command: np.ndarray,
+    ep_time: np.ndarray,
+    settle_time: float,
+    lift_dq: np.ndarray,
+    height: float,
+    target: np.ndarray,
+    period: float = GAIT_PERIOD,
+) -> np.ndarray:
+    """Twin of :func:`magwarp.kernels.gait.swing_lift_targets`: (W, 12) float32 targets."""
+    f32 = np.float32
+    legs = np.arange(N_LEGS)
+    frac = np.asarray(gait_time, dtype=f32)[:, None] / f32(period) + (legs + 1).astype(f32) * f32(
+        0.25
+    )
+    frac = frac - np.floor(frac)
+    swing = (frac > 0.0) & (frac < 0.25)
+    moving = np.any(np.asarray(command) != 0.0, axis=1)
+    live = moving & (np.asarray(ep_time, dtype=f32) >= f32(settle_time))
+    bump = np.where(swing & live[:, None], np.sin(np.pi * frac * 4.0), 0.0)  # (W, 4)
+    dq = np.asarray(lift_dq, dtype=np.float64).reshape(N_LEGS, 3)
+    out = np.asarray(target, dtype=np.float64) + height * (bump[:, :, None] * dq).reshape(-1, 12)
+    return out.astype(f32)

@@ -80,6 +80,13 @@ class LegKinematics:
         d_k = np.stack([-l2 * c_fk, -sa * l2 * s_fk, ca * l2 * s_fk], axis=-1)
         return np.stack([d_a, d_f, d_k], axis=-1)
 
+    def lift_direction(self) -> np.ndarray:
+        """(12,) joint motion per metre of ankle lift along the base's z, at the nominal
+        pose, leg-major [rad/m]: the first-order step of ``env.sim.swing_lift``."""
+        jac = self.jacobian(self.nominal_q)  # (4, 3, 3)
+        up = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (4, 3))
+        return np.linalg.solve(jac, up[..., None])[..., 0].reshape(12)
+
     def ik(self, p: np.ndarray) -> np.ndarray:
         """Joint angles (..., 4, 3) that put the ankles at ``p`` (..., 4, 3) (base frame).
 

@@ -15,7 +15,9 @@ feeds the policy (``magwarp.env.ClimbEnv._observe``, docs/observations.md):
 3. the ONNX graph maps it to ``actions`` (12 joint actions, 4 magnet commands) and the
    estimator outputs; joint targets = nominal + action_scale * clip(a, +-action_clip),
    except in an episode's first ``settle_steps`` control steps, where they are the
-   nominal pose (the env's ``sim.settle_steps``);
+   nominal pose (the env's ``sim.settle_steps``); with ``swing_lift`` (the env's
+   ``sim.swing_lift``) the clock's swing lift is added to them
+   (``magwarp.kernels.reference.gait.swing_lift_targets_ref``);
 4. the EPM rule (:mod:`magwarp.deploy.epm`, ``sim`` or ``hardware``) turns the magnet
    commands and contact probabilities into the commanded magnet state and on/off pulses;
 5. the clock advances by the control period (float32 sum, as the env's episode time).
@@ -37,7 +39,7 @@ import numpy as np
 
 from magwarp.deploy.epm import EpmRule
 from magwarp.errors import MagwarpError
-from magwarp.kernels.reference.gait import advance_gait_time_failed
+from magwarp.kernels.reference.gait import advance_gait_time_failed, swing_lift_targets_ref
 from magwarp.kernels.reference.observations import (
     ObservationLayout,
     observation_layout,
@@ -77,6 +79,11 @@ class PolicyInfo:
     failed_foot_swings_next: bool = False
     """Trained with the env's ``sim.failed_foot_swings_next``: the runtime's default for the
     gait rule (it then needs ``Measurement.pad_failed``). Older exports read False."""
+    swing_lift: float = 0.0
+    """Trained with the env's ``sim.swing_lift`` [m]: the runtime adds the clock's swing
+    lift to the joint targets. Older exports read 0."""
+    swing_lift_dq: np.ndarray | None = None
+    """(12,) joint motion per metre of lift [rad/m] the export was made with."""
 
     @classmethod
     def from_metadata(cls, meta: dict[str, str], source: str = "model") -> PolicyInfo:
@@ -100,7 +107,10 @@ class PolicyInfo:
                 gravity_feedforward=meta.get("gravity_feedforward", "False") == "True",
                 settle_steps=int(meta.get("settle_steps", "0")),
                 failed_foot_swings_next=meta.get("failed_foot_swings_next", "False") == "True",
-            )
+                swing_lift=float(meta.get("swing_lift", "0.0")),
+                swing_lift_dq=np.asarray(json.loads(meta.get("swing_lift_dq", "[]")),
+                                         dtype=np.float32),
+            )  # fmt: skip
         except (KeyError, ValueError, TypeError) as e:
             raise DeployError(f"{source}: export metadata is incomplete ({e})") from None
         if layout.hash() != meta.get("obs_layout_hash"):
@@ -110,6 +120,8 @@ class PolicyInfo:
             )
         if info.nominal_q.shape != (12,):
             raise DeployError(f"{source}: nominal_q must hold 12 angles")
+        if info.swing_lift > 0.0 and info.swing_lift_dq.shape != (12,):
+            raise DeployError(f"{source}: swing_lift_dq must hold 12 rates")
         return info
 
 
@@ -305,6 +317,12 @@ class ClimbRuntime:
         settling = self.time < np.float32((info.settle_steps - 0.5) * self.control_dt)
         clipped = np.where(settling[:, None], np.float32(0.0), clipped)
         targets = (info.nominal_q + np.float32(info.action_scale) * clipped).astype(np.float32)
+        if info.swing_lift > 0.0:
+            settle = (info.settle_steps - 0.5) * self.control_dt if info.settle_steps > 0 else 0.0
+            clock = self.gait_time if self.failed_foot_swings_next else self.time
+            targets = swing_lift_targets_ref(clock, np.asarray(meas.command).reshape(-1, 3),
+                                             self.time, settle, info.swing_lift_dq,
+                                             info.swing_lift, targets)  # fmt: skip
         self.target_hist[:, 1] = self.target_hist[:, 0]
         self.target_hist[:, 0] = targets
         on, pulses = self.epm.step(actions[:, 12:16], out["contact_prob"])
