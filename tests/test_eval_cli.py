@@ -119,6 +119,8 @@ def test_markdown_output(hold_run):
         (["--controller", "hold", "--actions", "noisy"], "--actions"),
         (["--controller", "hold", "--actions", "sampled"], "needs a --policy"),
         (["--controller", "mpc", "--set", "sim.failed_foot_swings_next=true"], "the MPC's gait"),
+        (["--controller", "mpc", "--set", "sim.swing_lift=0.02"], "plans its own swings"),
+        (["--controller", "hold", "--set", "sim.swing_lift=0.5"], "swing_lift must be in"),
     ],
 )
 def test_bad_input_is_one_line_with_exit_2(args, needle, capsys):

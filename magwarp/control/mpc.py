@@ -145,6 +145,9 @@ class MPCController:
         if env.cfg.sim.failed_foot_swings_next:
             raise ConfigError("sim.failed_foot_swings_next moves the env's clock; the MPC's "
                               "gait follows the episode time: leave it off for the MPC")
+        if env.cfg.sim.swing_lift > 0.0:
+            raise ConfigError("sim.swing_lift adds a swing to a policy's targets; the MPC "
+                              "plans its own swings: leave it at 0 for the MPC")
         c = self.cfg
         self.env = env
         self.W = W = env.num_worlds
