@@ -379,8 +379,10 @@ def verify_export(path: str | Path, fmt: str, policy: str, samples: int = 256,
         for k in range(steps + 20):
             g = rng.standard_normal(3)
             u = rng.uniform
+            # a policy trained with the gait rule: its runtime reads the pads' hold sensors
+            pads = np.zeros((1, 4), dtype=bool) if runtime.failed_foot_swings_next else None
             meas = Measurement(u(-1, 1, 12), u(-3, 3, 12), g / np.linalg.norm(g), u(-1, 1, 3),
-                               u(-0.2, 0.2, 12), u(-0.5, 0.5, 3))  # fmt: skip
+                               u(-0.2, 0.2, 12), u(-0.5, 0.5, 3), pad_failed=pads)  # fmt: skip
             t0 = time.perf_counter()
             runtime.step(meas)
             if k >= 20:

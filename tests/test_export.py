@@ -214,3 +214,20 @@ def test_bad_input_is_one_line_with_exit_2(exported, args, needle, capsys):
     assert len(err.splitlines()) == 1 and err.startswith("magwarp: error:"), err
     assert needle in err
     assert not (root / "x.onnx").exists()
+
+
+@pytest.mark.parametrize("rule", [False, True])
+def test_export_verify_checks_the_graph_and_times_the_runtime(tmp_path, capsys, rule):
+    """``--verify`` of a policy trained with or without the gait rule (whose runtime then
+    reads the pads' hold sensors) and with the swing lift: exit 0, the graph's largest
+    difference from the torch policy within 1e-5."""
+    ckpt = random_checkpoint(tmp_path / "p.pt", seed=3)
+    saved = torch.load(ckpt, map_location="cpu", weights_only=False)
+    config = json.loads(saved["extra"]["config"])
+    config["config"]["env"]["sim"].update(failed_foot_swings_next=rule, swing_lift=0.02)
+    saved["extra"]["config"] = json.dumps(config)
+    torch.save(saved, ckpt)
+    main(["export", "--policy", str(ckpt), "--out", str(tmp_path / "p.onnx"), "--verify"])
+    out = capsys.readouterr().out
+    diff = float(out.split("max |onnx - torch| = ")[1].split()[0])
+    assert diff <= TOL
