@@ -30,7 +30,7 @@ def pretrain(src: Path, out: Path, worlds: int, rounds: int, steps: int, epochs:
              p_attach: float, iteration: int | None, seed: int, expert_share: float = 1.0,
              share_decay: float = 0.5) -> dict:  # fmt: skip
     from magwarp.config import config_hash
-    from magwarp.control.mpc import MPCController
+    from magwarp.control.mpc import MPCController, mpc_env_config
     from magwarp.env import ClimbEnv
     from magwarp.evaluation.runner import PolicyController, check_device
     from magwarp.export import resolve_policy
@@ -48,7 +48,8 @@ def pretrain(src: Path, out: Path, worlds: int, rounds: int, steps: int, epochs:
     student = PolicyController(src)
     if student.train_env is None:
         raise ValueError(f"{src} has no training config (not written by magwarp train)")
-    base = student.train_env
+    # the student learns the MPC's targets and gait: no swing lift, the episode's clock
+    base = mpc_env_config(student.train_env)
     env_cfg = dataclasses.replace(
         base, num_worlds=worlds, device="cpu", theta_deg=90.0, p_attach=p_attach, seed=seed,
         sim=dataclasses.replace(base.sim, gravity_feedforward=True),
@@ -74,8 +75,9 @@ def pretrain(src: Path, out: Path, worlds: int, rounds: int, steps: int, epochs:
         ckpt[key] = {k: v.detach().cpu().clone() for k, v in module.state_dict().items()}
     extra = dict(ckpt["extra"])
     cfg = config_from_json(extra["config"])
+    env_out = mpc_env_config(cfg.env)
     cfg = dataclasses.replace(cfg, env=dataclasses.replace(
-        cfg.env, sim=dataclasses.replace(cfg.env.sim, gravity_feedforward=True)))  # fmt: skip
+        env_out, sim=dataclasses.replace(env_out.sim, gravity_feedforward=True)))  # fmt: skip
     extra["config"] = config_json(cfg, student.preset or "custom")
     extra["config_hash"] = config_hash(cfg)
     report = {

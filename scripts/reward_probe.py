@@ -106,8 +106,11 @@ def probe(controller: str, policy: str, iteration: int | None, worlds: int, seco
 
         cfg = apply_overrides(cfg, list(overrides))
     check_device("cpu")
-    from magwarp.control.mpc import MPCConfig, MPCController
+    from magwarp.control.mpc import MPCConfig, MPCController, mpc_env_config
     from magwarp.control.tune import parse_overrides
+
+    if controller.startswith("mpc"):  # the policy's reward, the MPC's own gait
+        cfg = mpc_env_config(cfg)
 
     mpc_config = MPCConfig(**parse_overrides(list(mpc_overrides)))
     env = ClimbEnv(cfg)

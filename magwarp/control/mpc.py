@@ -124,6 +124,14 @@ class MPCConfig:
     foot that lands flat a little early seats while it is not yet loaded."""
 
 
+def mpc_env_config(cfg: EnvConfig) -> EnvConfig:
+    """``cfg`` with the policy-side gait options off: the MPC plans its own swings on the
+    episode time, so a policy's ``sim.swing_lift`` and ``sim.failed_foot_swings_next``
+    (which :meth:`MPCController.bind` refuses) do not apply to it."""
+    sim = dataclasses.replace(cfg.sim, swing_lift=0.0, failed_foot_swings_next=False)
+    return dataclasses.replace(cfg, sim=sim)
+
+
 class MPCController:
     """Controller protocol of ``magwarp.evaluation.runner`` for ``--controller mpc``."""
 
