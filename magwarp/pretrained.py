@@ -1,7 +1,8 @@
 """The policy that ships with magwarp: ``--policy pretrained``.
 
 The Full policy (three-phase curriculum, probabilistic adhesion, realistic model) trained
-on one GPU with ``magwarp train --preset gpu`` is committed as ``assets/pretrained/full.pt``
+with ``magwarp train --preset gpu`` (on one GPU, then continued on the CPU, with the
+swing lift and the gait rule in its config) is committed as ``assets/pretrained/full.pt``
 and its ONNX export as ``assets/pretrained/full.onnx`` (docs/results.md says how they
 were trained and what they score).
 """
