@@ -577,9 +577,9 @@ class ClimbEnv:
     def _step_body(self, use_geometric: int, use_ff: int) -> None:
         b, _rl, sim = self.buf, self.rl, self.cfg.sim
         actions = b.actions
+        # half a step of margin: ep_time counts whole control steps in float32 (< 0: none)
+        settle = (sim.settle_steps - 0.5) * self.control_dt
         if sim.settle_steps > 0:
-            # half a step of margin: ep_time counts whole control steps in float32
-            settle = (sim.settle_steps - 0.5) * self.control_dt
             # into a second buffer: the caller's actions stay as sampled
             wp.launch(_settled_actions, dim=(self.num_worlds, NUM_ACTIONS),
                       inputs=[b.actions, b.ep_time, settle],
@@ -590,7 +590,6 @@ class ClimbEnv:
             b.act_prev2, b.magnet, b.target, b.target_prev, b.target_hist,
         )  # fmt: skip
         if sim.swing_lift > 0.0:
-            settle = (sim.settle_steps - 0.5) * self.control_dt if sim.settle_steps > 0 else 0.0
             kgait.swing_lift_targets(b.gait_time, b.command, b.ep_time, settle, self._lift_dq,
                                      sim.swing_lift, b.target)  # fmt: skip
         magnet = b.magnet  # the command the adhesion model and the feed-forward receive

@@ -314,11 +314,11 @@ class ClimbRuntime:
         actions = out["actions"]
         clipped = np.clip(actions[:, :12], -info.action_clip, info.action_clip)
         # the env's test, half a step of margin on its float32 clock
-        settling = self.time < np.float32((info.settle_steps - 0.5) * self.control_dt)
+        settle = (info.settle_steps - 0.5) * self.control_dt  # < 0: no settle step
+        settling = self.time < np.float32(settle)
         clipped = np.where(settling[:, None], np.float32(0.0), clipped)
         targets = (info.nominal_q + np.float32(info.action_scale) * clipped).astype(np.float32)
         if info.swing_lift > 0.0:
-            settle = (info.settle_steps - 0.5) * self.control_dt if info.settle_steps > 0 else 0.0
             clock = self.gait_time if self.failed_foot_swings_next else self.time
             targets = swing_lift_targets_ref(clock, np.asarray(meas.command).reshape(-1, 3),
                                              self.time, settle, info.swing_lift_dq,
