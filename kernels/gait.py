@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import warp as wp
 
+from .observations import _in_swing_window, _leg_phase
 from .reference.gait import EDGE_NUDGE
 from .reference.observations import GAIT_PERIOD
 
@@ -98,17 +99,17 @@ def _swing_lift_kernel(
     target: wp.array2d[wp.float32],
 ):
     w, k = wp.tid()
-    leg = k / 3
+    leg = k // 3
     cmd = command[w]
     if cmd[0] == 0.0 and cmd[1] == 0.0 and cmd[2] == 0.0:
         return
     if ep_time[w] < settle_time:
         return
-    # the clock's phase phi_i / 2 pi of kernels.observations; swing while it is in (0, 1/4)
-    frac = gait_time[w] / period + float(leg + 1) * 0.25
-    frac = frac - wp.floor(frac)
-    if frac > 0.0 and frac < 0.25:
-        target[w, k] = target[w, k] + height * wp.sin(wp.pi * frac * 4.0) * lift_dq[k]
+    # the clock's own phase and swing window (kernels.observations)
+    ph = _leg_phase(gait_time[w], period, leg)
+    if _in_swing_window(ph) != 0:
+        u = ph / (0.5 * wp.pi)
+        target[w, k] = target[w, k] + height * wp.sin(wp.pi * u) * lift_dq[k]
 
 
 def swing_lift_targets(

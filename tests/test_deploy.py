@@ -314,12 +314,7 @@ def test_missing_or_broken_onnx_file_is_one_line(model, tmp_path, capsys):
 def test_runtime_adds_the_envs_swing_lift_to_its_joint_targets(tmp_path, torch_one_thread):
     """A policy trained with ``sim.swing_lift``: its export carries the lift, and the
     runtime's joint targets are the env's, lift included, step by step."""
-    ckpt = random_checkpoint(tmp_path / "lift.pt", seed=2)
-    saved = torch.load(ckpt, map_location="cpu", weights_only=False)
-    config = json.loads(saved["extra"]["config"])
-    config["config"]["env"]["sim"]["swing_lift"] = 0.02
-    saved["extra"]["config"] = json.dumps(config)
-    torch.save(saved, ckpt)
+    ckpt = random_checkpoint(tmp_path / "lift.pt", seed=2, swing_lift=0.02)
     main(["export", "--policy", str(ckpt), "--out", str(tmp_path / "lift.onnx")])
     model = {"ckpt": ckpt, "onnx": tmp_path / "lift.onnx"}
     env, _pc, oc = _env_and_controllers(model)

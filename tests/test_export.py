@@ -23,8 +23,9 @@ from magwarp.config import to_dict
 TOL = 1e-5
 
 
-def random_checkpoint(path: Path, seed: int = 0) -> Path:
-    """A learner checkpoint with the env's dimensions and random weights / statistics."""
+def random_checkpoint(path: Path, seed: int = 0, **sim: object) -> Path:
+    """A learner checkpoint with the env's dimensions and random weights / statistics;
+    ``sim`` sets fields of its training config's ``env.sim``."""
     from magwarp.env import PRIVILEGED_SIZE
     from magwarp.rl import OnPolicyRunner, PPOConfig, ToyVecEnv, save_checkpoint
     from magwarp.train import TrainConfig
@@ -48,6 +49,7 @@ def random_checkpoint(path: Path, seed: int = 0) -> Path:
         mean = 0.3 * torch.randn(P, generator=g)
         pol.obs_normalizer.merge(100.0, mean, 0.5 + 1.5 * torch.rand(P, generator=g))
     saved = {"preset": "smoke", "ablation": "full", "config": to_dict(cfg)}
+    saved["config"]["env"]["sim"].update(sim)
     extra = {
         "obs_layout_hash": layout.hash(),
         "config": json.dumps(saved, default=str),
@@ -221,12 +223,8 @@ def test_export_verify_checks_the_graph_and_times_the_runtime(tmp_path, capsys, 
     """``--verify`` of a policy trained with or without the gait rule (whose runtime then
     reads the pads' hold sensors) and with the swing lift: exit 0, the graph's largest
     difference from the torch policy within 1e-5."""
-    ckpt = random_checkpoint(tmp_path / "p.pt", seed=3)
-    saved = torch.load(ckpt, map_location="cpu", weights_only=False)
-    config = json.loads(saved["extra"]["config"])
-    config["config"]["env"]["sim"].update(failed_foot_swings_next=rule, swing_lift=0.02)
-    saved["extra"]["config"] = json.dumps(config)
-    torch.save(saved, ckpt)
+    ckpt = random_checkpoint(tmp_path / "p.pt", seed=3, failed_foot_swings_next=rule,
+                             swing_lift=0.02)  # fmt: skip
     main(["export", "--policy", str(ckpt), "--out", str(tmp_path / "p.onnx"), "--verify"])
     out = capsys.readouterr().out
     diff = float(out.split("max |onnx - torch| = ")[1].split()[0])
