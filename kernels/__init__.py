@@ -18,7 +18,7 @@ Modules:
     feedforward   static gravity compensation of the stance legs (opt-in joint torques).
     magnets       forced magnet release in the clock's swing windows (a training aid).
     gait          the clock's time: the episode time, or ahead of it to a failed foot's swing;
-                  the clock's swing lift of the joint targets.
+                  the clock's swing lift and stride of the joint targets.
 """
 
 from __future__ import annotations
@@ -89,6 +89,10 @@ _EXPORTS: dict[str, str] = {
     "advance_gait_time": "gait",
     "swing_lift_targets_ref": "reference.gait",
     "swing_lift_targets": "gait",
+    "stride_targets_ref": "reference.gait",
+    "stride_offset_ref": "reference.gait",
+    "leg_ik": "reference.gait",
+    "stride_targets": "gait",
     # rewards and termination
     "REWARD_TERMS": "reference.rewards",
     "RewardParams": "reference.rewards",

@@ -17,12 +17,13 @@ from __future__ import annotations
 import warp as wp
 
 from .observations import _in_swing_window, _leg_phase
-from .reference.gait import EDGE_NUDGE
+from .reference.gait import EDGE_NUDGE, STANCE_FRACTION
 from .reference.observations import GAIT_PERIOD
 
-__all__ = ["advance_gait_time", "swing_lift_targets"]
+__all__ = ["advance_gait_time", "stride_targets", "swing_lift_targets"]
 
 _EDGE_NUDGE = wp.constant(EDGE_NUDGE)
+_STANCE_FRACTION = wp.constant(STANCE_FRACTION)
 
 
 @wp.func
@@ -146,6 +147,120 @@ def swing_lift_targets(
         dim=target.shape,
         inputs=[gait_time, command, ep_time, float(settle_time), lift_dq, float(height),
                 float(period)],
+        outputs=[target],
+        device=target.device,
+    )  # fmt: skip
+
+
+@wp.func
+def _wrap_angle(a: float) -> float:
+    return a - 2.0 * wp.pi * wp.floor((a + wp.pi) / (2.0 * wp.pi))
+
+
+@wp.func
+def _leg_ik(p: wp.vec3, hip: wp.vec3, yd: float, l1: float, l2: float, knee_sign: float) -> wp.vec3:
+    # the closed form of kernels.reference.gait.leg_ik (yd = side * offset)
+    d = p - hip
+    z2 = -wp.sqrt(wp.max(d[1] * d[1] + d[2] * d[2] - yd * yd, 1.0e-8))
+    a = _wrap_angle(wp.atan2(d[2], d[1]) - wp.atan2(z2, yd))
+    c = (d[0] * d[0] + z2 * z2 - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
+    k = knee_sign * wp.acos(wp.clamp(c, -1.0, 1.0))
+    f = wp.atan2(-d[0], -z2) - wp.atan2(l2 * wp.sin(k), l1 + l2 * wp.cos(k))
+    return wp.vec3(a, f, k)
+
+
+@wp.kernel
+def _stride_kernel(
+    gait_time: wp.array[wp.float32],
+    command: wp.array[wp.vec3],
+    ep_time: wp.array[wp.float32],
+    settle_time: float,
+    hip: wp.array[wp.vec3],
+    foot: wp.array[wp.vec3],
+    side: wp.array[wp.float32],
+    offset: float,
+    thigh: float,
+    shank: float,
+    knee_sign: float,
+    half_stride: float,
+    period: float,
+    target: wp.array2d[wp.float32],
+):
+    w, leg = wp.tid()
+    cmd = command[w]
+    if cmd[0] == 0.0 and cmd[1] == 0.0 and cmd[2] == 0.0:
+        return
+    t = ep_time[w]
+    if t < settle_time:
+        return
+    r = foot[leg]
+    # half the distance the base covers over a stance, at this ankle: (v + wz x r) Ts / 2
+    half = 0.5 * _STANCE_FRACTION * period
+    ax = (cmd[0] - cmd[2] * r[1]) * half
+    ay = (cmd[1] + cmd[2] * r[0]) * half
+    n = wp.sqrt(ax * ax + ay * ay)
+    scale = wp.min(1.0, half_stride / wp.max(n, 1.0e-12))
+    scale = scale * wp.clamp((t - settle_time) / period, 0.0, 1.0)
+    ph = _leg_phase(gait_time[w], period, leg)
+    c = float(1.0)  # noqa: UP018 (a dynamic Warp variable, reassigned below)
+    if _in_swing_window(ph) != 0:
+        c = -wp.cos(2.0 * ph)  # -1 at lift-off, +1 at touchdown
+    elif ph >= 0.5 * wp.pi:
+        c = 1.0 - 2.0 * (ph - 0.5 * wp.pi) / (2.0 * wp.pi * _STANCE_FRACTION)
+    else:
+        c = -1.0  # phase 0: the stance's end
+    yd = side[leg] * offset
+    p = wp.vec3(r[0] + c * scale * ax, r[1] + c * scale * ay, r[2])
+    q = _leg_ik(p, hip[leg], yd, thigh, shank, knee_sign)
+    dq = q - _leg_ik(r, hip[leg], yd, thigh, shank, knee_sign)
+    dq = wp.vec3(_wrap_angle(dq[0]), dq[1], dq[2])
+    for j in range(3):
+        target[w, 3 * leg + j] = target[w, 3 * leg + j] + dq[j]
+
+
+def stride_targets(
+    gait_time: wp.array,
+    command: wp.array,
+    ep_time: wp.array,
+    settle_time: float,
+    hip: wp.array,
+    foot: wp.array,
+    side: wp.array,
+    dims: tuple[float, float, float, float],
+    half_stride: float,
+    target: wp.array,
+    period: float = GAIT_PERIOD,
+) -> None:
+    """Add the clock's stride to the joint targets, in place (``env.sim.swing_stride``).
+
+    Each ankle follows, in the base's xy plane, the path a crawl at the commanded velocity
+    needs: over its stance (three quarters of the cycle) it moves back, relative to the
+    base, by the distance the base covers at that ankle, ``(v + wz x r) * 0.75 T``, and
+    over its swing window forward again (a half cosine). The half-stride is capped at
+    ``half_stride`` [m] by norm, and ramps in over the period after the settle steps. The
+    joint offsets are the exact inverse kinematics of the moved ankle less those of the
+    nominal one. A world with a zero command, or in the settle steps, gets none.
+
+    Args:
+        gait_time: (W,) float32 gait time [s] at the step's start.
+        command: (W,) vec3 velocity command (vx, vy, wz).
+        ep_time: (W,) float32 episode time [s] at the step's start.
+        settle_time: no stride while ``ep_time`` is below it [s].
+        hip: (4,) vec3 abduction joints in the base frame [m].
+        foot: (4,) vec3 nominal ankle positions in the base frame [m].
+        side: (4,) float32 +1 left leg, -1 right leg.
+        dims: (offset, thigh, shank, knee_sign): abduction-to-flexion offset, link
+            lengths [m] and the knee's branch.
+        half_stride: the largest half-stride [m].
+        target: (W, 12) float32 joint targets [rad] (in/out).
+        period: gait period T [s].
+    """
+    offset, thigh, shank, knee_sign = (float(v) for v in dims)
+    wp.launch(
+        _stride_kernel,
+        dim=(target.shape[0], 4),
+        inputs=[gait_time, command, ep_time, float(settle_time), hip, foot, side, offset, thigh,
+                shank, knee_sign, float(half_stride), float(period)],
         outputs=[target],
         device=target.device,
     )  # fmt: skip

@@ -83,12 +83,23 @@ class SimConfig:
     sin(pi u) times this height, u the window's progress (kernels.gait). The policy's
     actions are residuals around a step instead of around a standing pose. 0: the paper's
     action space (docs/env.md, "Swing lift")."""
+    swing_stride: float = 0.0
+    """[m] Beyond the paper: a stride prior added to the policy's joint targets, the
+    largest half-stride. Each ankle moves back over its stance, relative to the base, by
+    the distance the commanded velocity (v + wz x r) covers in it, and forward again over
+    its swing window, capped at this half-stride and ramped in over the first period
+    after the settle steps (kernels.gait). 0: the paper's action space (docs/env.md,
+    "Swing stride")."""
 
     def __post_init__(self) -> None:
         if self.settle_steps < 0:
             raise ConfigError(f"env.sim.settle_steps must be >= 0, got {self.settle_steps}")
         if not math.isfinite(self.swing_lift) or not 0.0 <= self.swing_lift <= 0.05:
             raise ConfigError(f"env.sim.swing_lift must be in [0, 0.05] m, got {self.swing_lift}")
+        if not math.isfinite(self.swing_stride) or not 0.0 <= self.swing_stride <= 0.15:
+            raise ConfigError(
+                f"env.sim.swing_stride must be in [0, 0.15] m, got {self.swing_stride}"
+            )
 
 
 @dataclass(frozen=True)

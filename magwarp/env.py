@@ -262,8 +262,12 @@ class ClimbEnv:
             self._patches = wp.array(patches.reshape(-1, 4), dtype=wp.vec4, device=self.device)
             self._patch_world = wp.full(len(patches), -1, dtype=wp.int32, device=self.device)
             self._nominal_q = wp.array(self.rl.nominal_q.astype(np.float32), dtype=wp.float32)
-            lift = LegKinematics.from_params(self.robot).lift_direction()
-            self._lift_dq = wp.array(lift.astype(np.float32), dtype=wp.float32)
+            legs = LegKinematics.from_params(self.robot)
+            self._lift_dq = wp.array(legs.lift_direction().astype(np.float32), dtype=wp.float32)
+            hip, foot, side, self._leg_dims = legs.stride_geometry()
+            self._hip = wp.array(hip.astype(np.float32), dtype=wp.vec3)
+            self._foot_nominal = wp.array(foot.astype(np.float32), dtype=wp.vec3)
+            self._leg_side = wp.array(side.astype(np.float32), dtype=wp.float32)
             krng.seed_rng(cfg.seed, self.buf.rng)
             self.forced_release_worlds = round(cfg.exploration.forced_release * W)
             forced = np.zeros(W, dtype=np.int32)
@@ -592,6 +596,10 @@ class ClimbEnv:
         if sim.swing_lift > 0.0:
             kgait.swing_lift_targets(b.gait_time, b.command, b.ep_time, settle, self._lift_dq,
                                      sim.swing_lift, b.target)  # fmt: skip
+        if sim.swing_stride > 0.0:
+            kgait.stride_targets(b.gait_time, b.command, b.ep_time, settle, self._hip,
+                                 self._foot_nominal, self._leg_side, self._leg_dims,
+                                 sim.swing_stride, b.target)  # fmt: skip
         magnet = b.magnet  # the command the adhesion model and the feed-forward receive
         if self.forced_release_worlds:
             kmag.forced_release(b.magnet, b.gait_time, self.control_dt, b.command, self._forced,

@@ -98,7 +98,9 @@ def policy_metadata(ckpt: dict[str, Any], env_cfg, config_text: str, ablation, p
     layout = observation_layout(obs.history, obs.filter_alpha)
     sim, adh = env_cfg.sim, env_cfg.adhesion
     control_dt = sim.physics_dt * sim.decimation
-    lift_dq = LegKinematics.from_params(load_params()).lift_direction()
+    legs = LegKinematics.from_params(load_params())
+    lift_dq = legs.lift_direction()
+    hip, foot, side, dims = legs.stride_geometry()
     meta: dict[str, Any] = {
         "format": METADATA_FORMAT,
         "magwarp_version": __version__,
@@ -121,6 +123,10 @@ def policy_metadata(ckpt: dict[str, Any], env_cfg, config_text: str, ablation, p
         "failed_foot_swings_next": bool(sim.failed_foot_swings_next),
         "swing_lift": float(sim.swing_lift),
         "swing_lift_dq": json.dumps([float(v) for v in lift_dq]),
+        "swing_stride": float(sim.swing_stride),
+        "stride_geometry": json.dumps(
+            {"hip": hip.tolist(), "foot": foot.tolist(), "side": side.tolist(), "dims": list(dims)}
+        ),
         "control_dt": control_dt,
         "control_rate_hz": 1.0 / control_dt,
         "magnet_threshold": 0.5,

@@ -311,16 +311,22 @@ def test_missing_or_broken_onnx_file_is_one_line(model, tmp_path, capsys):
         assert e.value.code == 2 and len(err.splitlines()) == 1 and needle in err, err
 
 
-def test_runtime_adds_the_envs_swing_lift_to_its_joint_targets(tmp_path, torch_one_thread):
-    """A policy trained with ``sim.swing_lift``: its export carries the lift, and the
-    runtime's joint targets are the env's, lift included, step by step."""
-    ckpt = random_checkpoint(tmp_path / "lift.pt", seed=2, swing_lift=0.02)
-    main(["export", "--policy", str(ckpt), "--out", str(tmp_path / "lift.onnx")])
-    model = {"ckpt": ckpt, "onnx": tmp_path / "lift.onnx"}
+@pytest.mark.parametrize("sim", [{"swing_lift": 0.02}, {"swing_lift": 0.02, "swing_stride": 0.06}],
+                         ids=["lift", "lift+stride"])  # fmt: skip
+def test_runtime_adds_the_envs_swing_priors_to_its_joint_targets(sim, tmp_path,
+                                                                  torch_one_thread):  # fmt: skip
+    """A policy trained with ``sim.swing_lift`` (and ``sim.swing_stride``): its export
+    carries them, and the runtime's joint targets are the env's, priors included, step by
+    step."""
+    ckpt = random_checkpoint(tmp_path / "prior.pt", seed=2, **sim)
+    main(["export", "--policy", str(ckpt), "--out", str(tmp_path / "prior.onnx")])
+    model = {"ckpt": ckpt, "onnx": tmp_path / "prior.onnx"}
     env, _pc, oc = _env_and_controllers(model)
-    assert env.cfg.sim.swing_lift == 0.02 and oc.runtime.info.swing_lift == 0.02
+    info = oc.runtime.info
+    assert env.cfg.sim.swing_lift == info.swing_lift == 0.02
+    assert env.cfg.sim.swing_stride == info.swing_stride == sim.get("swing_stride", 0.0)
     env.reset()
-    nominal = oc.runtime.info.nominal_q
+    nominal = info.nominal_q
     diff, lifted = 0.0, 0
     for _ in range(50):
         actions, contact = oc.act(env)
@@ -329,7 +335,7 @@ def test_runtime_adds_the_envs_swing_lift_to_its_joint_targets(tmp_path, torch_o
         got = oc.last.joint_targets[live]
         diff = max(diff, float(np.abs(got - env.buf.target.numpy()[live]).max(initial=0.0)))
         plain = nominal + 0.5 * np.clip(oc.last.actions[live, :12], -4, 4)
-        settling = np.all(got == nominal, axis=1)  # the settle step: nominal, no lift
+        settling = np.all(got == nominal, axis=1)  # the settle step: nominal, no prior
         lifted += int(((np.abs(got - plain) > 1e-3).any(axis=1) & ~settling).sum())
     assert diff <= TOL
-    assert lifted > 20  # the lift is there, not only equal on both sides
+    assert lifted > 20  # the prior is there, not only equal on both sides

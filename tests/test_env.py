@@ -561,6 +561,38 @@ def test_swing_lift_steps_each_foot_past_the_liftoff_height_and_the_robot_stays(
     assert peaks[0.02].min() > 3e-3
 
 
+def test_swing_stride_walks_the_robot_on_the_wall_at_the_commanded_velocity():
+    """``env.sim.swing_stride``: on the wall, nominal joint actions with the swing magnet
+    off and a 2 cm lift step in place; with the stride as well the robot walks at the
+    commanded heading-frame velocity and yaw rate (all within the cap), and stays."""
+    commands = CommandSettings(vx=(0.1, 0.1), vy=(0.05, 0.05), wz=(0.2, 0.2),
+                               standing_fraction=0.0)  # fmt: skip
+    mean_vel = {}
+    for stride in (0.0, 0.06):
+        sim = dataclasses.replace(SimConfig(), swing_lift=0.02, swing_stride=stride,
+                                  gravity_feedforward=True)  # fmt: skip
+        env = make_env(2, theta_deg=90.0, p_attach=1.0, sim=sim, commands=commands)
+        env.reset()
+        vel, done = [], np.zeros(2, bool)
+        for i in range(round(3.6 / env.control_dt)):
+            a = hold_actions(env, 1.0)
+            a[:, 12:] = 1.0 - torch.from_numpy(env.buf.swing.numpy().astype(np.float32))
+            env.step(a)
+            done |= env.done.numpy() != 0
+            if i * env.control_dt >= 1.2:  # after the stride's one-period ramp
+                lin, ang = env.buf.meas["base_lin_vel_h"], env.buf.meas["base_ang_vel_h"]
+                vel.append(np.concatenate([lin.numpy()[:, :2], ang.numpy()[:, 2:]], axis=1))
+        assert not done.any()
+        mean_vel[stride] = np.mean(vel, axis=0)  # (2, 3): vx, vy, wz
+    assert np.abs(mean_vel[0.0]).max() < 0.03
+    np.testing.assert_allclose(mean_vel[0.06], [[0.1, 0.05, 0.2]] * 2, atol=0.04)
+
+
+def test_swing_stride_out_of_range_is_a_config_error():
+    with pytest.raises(ConfigError, match="swing_stride"):
+        SimConfig(swing_stride=0.3)
+
+
 def test_swing_lift_out_of_range_is_a_config_error():
     with pytest.raises(ConfigError, match="swing_lift"):
         SimConfig(swing_lift=0.2)

@@ -120,6 +120,8 @@ def test_markdown_output(hold_run):
         (["--controller", "hold", "--actions", "sampled"], "needs a --policy"),
         (["--controller", "mpc", "--set", "sim.failed_foot_swings_next=true"], "the MPC's gait"),
         (["--controller", "mpc", "--set", "sim.swing_lift=0.02"], "plans its own swings"),
+        (["--controller", "mpc", "--set", "sim.swing_stride=0.05"], "plans its own footholds"),
+        (["--controller", "hold", "--set", "sim.swing_stride=0.5"], "swing_stride must be in"),
         (["--controller", "hold", "--set", "sim.swing_lift=0.5"], "swing_lift must be in"),
     ],
 )

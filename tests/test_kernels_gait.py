@@ -8,10 +8,13 @@ import itertools
 import numpy as np
 import pytest
 import warp as wp
-from magwarp.kernels.gait import advance_gait_time, swing_lift_targets
+from magwarp.kernels.gait import advance_gait_time, stride_targets, swing_lift_targets
 from magwarp.kernels.reference.gait import (
     advance_gait_time_ref,
     failed_draw,
+    leg_ik,
+    stride_offset_ref,
+    stride_targets_ref,
     swing_lift_targets_ref,
     swing_window_f32,
 )
@@ -179,3 +182,84 @@ def test_swing_lift_raises_the_swing_ankle_by_the_height_at_mid_swing():
         assert np.abs(rise[leg, :2]).max() < 2e-3
         others = np.delete(np.arange(4), leg)
         np.testing.assert_allclose(rise[others], 0.0, atol=1e-6)
+
+
+def _legs():
+    from magwarp.control.kinematics import LegKinematics
+    from magwarp.robot import load_params
+
+    return LegKinematics.from_params(load_params())
+
+
+def _stride_kernel(t, command, ep_time, settle, half_stride, target):
+    cpu = "cpu"
+    hip, foot, side, dims = _legs().stride_geometry()
+    out = wp.array(np.asarray(target, dtype=np.float32), dtype=wp.float32, device=cpu)
+    stride_targets(
+        wp.array(np.asarray(t, dtype=np.float32), dtype=wp.float32, device=cpu),
+        wp.array(np.asarray(command, dtype=np.float32), dtype=wp.vec3, device=cpu),
+        wp.array(np.asarray(ep_time, dtype=np.float32), dtype=wp.float32, device=cpu),
+        settle, wp.array(hip.astype(np.float32), dtype=wp.vec3, device=cpu),
+        wp.array(foot.astype(np.float32), dtype=wp.vec3, device=cpu),
+        wp.array(side.astype(np.float32), dtype=wp.float32, device=cpu), dims, half_stride, out,
+    )  # fmt: skip
+    return out.numpy()
+
+
+def test_leg_ik_inverts_the_forward_kinematics_on_random_reachable_poses():
+    kin = _legs()
+    rng = np.random.default_rng(0)
+    q = kin.nominal_q + rng.uniform(-0.4, 0.4, (500, 4, 3))
+    p = kin.fk(q)
+    back = leg_ik(p, kin.hip, kin.side, kin.offset, kin.thigh, kin.shank, kin.knee_sign)
+    np.testing.assert_allclose(kin.fk(back), p, atol=1e-9)
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_stride_targets_matches_its_twin_on_random_inputs(seed):
+    rng = np.random.default_rng(seed)
+    W = 800
+    t = rng.uniform(0.0, 12.0, W).astype(np.float32)
+    command = (rng.uniform(-1.0, 1.0, (W, 3)) * [0.5, 0.3, 0.5]).astype(np.float32)
+    command[rng.random(W) < 0.2] = 0.0
+    ep_time = rng.uniform(0.0, 2.0, W).astype(np.float32)
+    target = rng.normal(0.0, 0.5, (W, 12)).astype(np.float32)
+    half = float(rng.uniform(0.02, 0.12))
+    hip, foot, side, dims = _legs().stride_geometry()
+    got = _stride_kernel(t, command, ep_time, 0.01, half, target)
+    want = stride_targets_ref(t, command, ep_time, 0.01, hip, foot, side, dims, half, target)
+    np.testing.assert_allclose(got, want, atol=2e-5)
+    moved = np.abs(got - target).max(axis=1) > 1e-6
+    assert not moved[~np.any(command != 0.0, axis=1)].any()
+    assert not moved[ep_time < 0.01].any()
+    assert moved.mean() > 0.5
+
+
+def test_stride_moves_each_ankle_back_over_its_stance_by_the_commanded_distance():
+    """Forward kinematics of the stride's targets: in the plane, each ankle sits at the
+    twin's offset; over a stance it moves back by (v + wz x r) * 0.75 T (uncapped) or by
+    twice the cap, and its height never changes."""
+    kin = _legs()
+    foot = kin.stride_geometry()[1]
+    q_nom = np.tile(kin.nominal_q.reshape(12), (1, 1)).astype(np.float32)
+    command = np.array([[0.1, 0.05, 0.2]], np.float32)
+    steps = np.arange(0.0, 4.8, 0.02, dtype=np.float32)
+    path = []
+    for t in steps:
+        got = _stride_kernel([t], command, [t + 1.3], 0.01, 0.15, q_nom)
+        path.append(kin.fk(got.reshape(4, 3).astype(np.float64)))
+    path = np.array(path)  # (steps, 4, 3)
+    np.testing.assert_allclose(path[..., 2] - foot[None, :, 2], 0.0, atol=2e-5)
+    want = stride_offset_ref(steps, np.repeat(command, len(steps), 0), steps + 1.3, 0.01, foot,
+                             0.15)  # fmt: skip
+    np.testing.assert_allclose(path[..., :2] - foot[None, :, :2], want, atol=2e-5)
+    vel = np.stack([command[0, 0] - command[0, 2] * foot[:, 1],
+                    command[0, 1] + command[0, 2] * foot[:, 0]], axis=-1)  # fmt: skip
+    span = path[..., :2].max(axis=0) - path[..., :2].min(axis=0)
+    np.testing.assert_allclose(span, np.abs(vel) * 0.75 * 1.2, rtol=2e-3, atol=1e-5)
+    # capped: a fast command's stride is twice the cap, by norm
+    fast = np.array([[0.5, 0.0, 0.0]], np.float32)
+    capped = [kin.fk(_stride_kernel([t], fast, [t + 1.3], 0.01, 0.04, q_nom).reshape(4, 3)
+                     .astype(np.float64)) for t in steps]  # fmt: skip
+    span = np.ptp(np.array(capped)[..., 0], axis=0)
+    np.testing.assert_allclose(span, 0.08, rtol=2e-3)

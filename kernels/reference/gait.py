@@ -90,3 +90,96 @@ def swing_lift_targets_ref(
     dq = np.asarray(lift_dq, dtype=np.float64).reshape(N_LEGS, 3)
     out = np.asarray(target, dtype=np.float64) + height * (bump[:, :, None] * dq).reshape(-1, 12)
     return out.astype(f32)
+
+
+# a stance lasts three of the cycle's four quarters (one leg swings at a time)
+STANCE_FRACTION = 0.75
+
+
+def leg_ik(
+    p: np.ndarray,
+    hip: np.ndarray,
+    side: np.ndarray,
+    offset: float,
+    thigh: float,
+    shank: float,
+    knee_sign: float,
+) -> np.ndarray:
+    """Closed-form inverse kinematics of the legs: (..., 4, 3) joint angles (abduction,
+    flexion, knee) that put the ankles at ``p`` (..., 4, 3) in the base frame.
+
+    ``hip`` (4, 3) are the abduction joints, ``side`` (4,) +1 left / -1 right, ``offset``
+    the abduction-to-flexion distance outward, ``knee_sign`` the knee's branch. An
+    unreachable point is projected onto the workspace (the leg straightens towards it);
+    no joint limits are applied.
+    """
+    d = np.asarray(p, dtype=np.float64) - hip
+    x, y, z = d[..., 0], d[..., 1], d[..., 2]
+    yd = side * offset
+    z2 = -np.sqrt(np.maximum(y * y + z * z - yd * yd, 1e-8))
+    a = np.arctan2(z, y) - np.arctan2(z2, yd)
+    a = (a + np.pi) % (2.0 * np.pi) - np.pi
+    c = (x * x + z2 * z2 - thigh * thigh - shank * shank) / (2.0 * thigh * shank)
+    k = knee_sign * np.arccos(np.clip(c, -1.0, 1.0))
+    f = np.arctan2(-x, -z2) - np.arctan2(shank * np.sin(k), thigh + shank * np.cos(k))
+    return np.stack([a, f, k], axis=-1)
+
+
+def stride_offset_ref(
+    gait_time: np.ndarray,
+    command: np.ndarray,
+    ep_time: np.ndarray,
+    settle_time: float,
+    foot: np.ndarray,
+    half_stride: float,
+    period: float = GAIT_PERIOD,
+) -> np.ndarray:
+    """(W, 4, 2) the stride prior's ankle offset in the base's xy plane [m] (see
+    :func:`magwarp.kernels.gait.stride_targets`)."""
+    f32 = np.float32
+    cmd = np.asarray(command, dtype=np.float64).reshape(-1, 3)
+    t_ep = np.asarray(ep_time, dtype=f32)
+    legs = np.arange(N_LEGS)
+    frac = np.asarray(gait_time, dtype=f32)[:, None] / f32(period) + (legs + 1).astype(f32) * f32(
+        0.25
+    )
+    frac = (frac - np.floor(frac)).astype(np.float64)
+    foot = np.asarray(foot, dtype=np.float64)
+    # the base's velocity at each nominal ankle, v + wz x r
+    vel = np.stack([cmd[:, None, 0] - cmd[:, None, 2] * foot[None, :, 1],
+                    cmd[:, None, 1] + cmd[:, None, 2] * foot[None, :, 0]], axis=-1)  # fmt: skip
+    a = vel * (0.5 * STANCE_FRACTION * period)
+    norm = np.linalg.norm(a, axis=-1, keepdims=True)
+    a = a * np.minimum(1.0, half_stride / np.maximum(norm, 1e-12))
+    ramp = np.clip((t_ep.astype(np.float64) - settle_time) / period, 0.0, 1.0)
+    live = np.any(cmd != 0.0, axis=1) & (t_ep >= f32(settle_time))
+    swing = (frac > 0.0) & (frac < 0.25)
+    s = np.where(frac >= 0.25, (frac - 0.25) / STANCE_FRACTION, 1.0)
+    c = np.where(swing, -np.cos(np.pi * frac * 4.0), 1.0 - 2.0 * s)  # -1 -> +1 -> -1
+    return a * (c * np.where(live, ramp, 0.0)[:, None])[..., None]
+
+
+def stride_targets_ref(
+    gait_time: np.ndarray,
+    command: np.ndarray,
+    ep_time: np.ndarray,
+    settle_time: float,
+    hip: np.ndarray,
+    foot: np.ndarray,
+    side: np.ndarray,
+    dims: tuple[float, float, float, float],
+    half_stride: float,
+    target: np.ndarray,
+    period: float = GAIT_PERIOD,
+) -> np.ndarray:
+    """Twin of :func:`magwarp.kernels.gait.stride_targets`: (W, 12) float32 targets.
+    ``dims`` = (offset, thigh, shank, knee_sign)."""
+    off = stride_offset_ref(gait_time, command, ep_time, settle_time, foot, half_stride, period)
+    foot = np.asarray(foot, dtype=np.float64)
+    p = foot[None].repeat(off.shape[0], axis=0)
+    p[..., :2] += off
+    q = leg_ik(p, hip, side, *dims)
+    q0 = leg_ik(foot, hip, side, *dims)
+    dq = q - q0[None]
+    dq[..., 0] = (dq[..., 0] + np.pi) % (2.0 * np.pi) - np.pi
+    return (np.asarray(target, dtype=np.float64) + dq.reshape(-1, 12)).astype(np.float32)

@@ -14,6 +14,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from magwarp.kernels.reference.gait import leg_ik
 from magwarp.robot import LEG_NAMES, LEG_SIGNS, RobotParams, hip_position, nominal_joint_angles
 
 
@@ -87,23 +88,20 @@ class LegKinematics:
         up = np.broadcast_to(np.array([0.0, 0.0, 1.0]), (4, 3))
         return np.linalg.solve(jac, up[..., None])[..., 0].reshape(12)
 
+    def stride_geometry(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, tuple[float, ...]]:
+        """(hip, nominal ankle, side, (offset, thigh, shank, knee_sign)): the legs as
+        ``magwarp.kernels.gait.stride_targets`` takes them (``env.sim.swing_stride``)."""
+        foot = self.fk(self.nominal_q)
+        dims = (self.offset, self.thigh, self.shank, self.knee_sign)
+        return self.hip.copy(), foot, self.side.astype(np.float64), dims
+
     def ik(self, p: np.ndarray) -> np.ndarray:
         """Joint angles (..., 4, 3) that put the ankles at ``p`` (..., 4, 3) (base frame).
 
         Unreachable targets are projected onto the workspace (the leg straightens towards
         them) and the result is clamped to the joint limits.
         """
-        d = p - self.hip
-        x, y, z = d[..., 0], d[..., 1], d[..., 2]
-        yd = self.side * self.offset
-        z2 = -np.sqrt(np.maximum(y * y + z * z - yd * yd, 1e-8))
-        a = np.arctan2(z, y) - np.arctan2(z2, yd)
-        a = (a + np.pi) % (2.0 * np.pi) - np.pi
-        l1, l2 = self.thigh, self.shank
-        c = (x * x + z2 * z2 - l1 * l1 - l2 * l2) / (2.0 * l1 * l2)
-        k = self.knee_sign * np.arccos(np.clip(c, -1.0, 1.0))
-        f = np.arctan2(-x, -z2) - np.arctan2(l2 * np.sin(k), l1 + l2 * np.cos(k))
-        q = np.stack([a, f, k], axis=-1)
+        q = leg_ik(p, self.hip, self.side, self.offset, self.thigh, self.shank, self.knee_sign)
         return np.clip(q, self.lower, self.upper)
 
 

@@ -126,9 +126,11 @@ class MPCConfig:
 
 def mpc_env_config(cfg: EnvConfig) -> EnvConfig:
     """``cfg`` with the policy-side gait options off: the MPC plans its own swings on the
-    episode time, so a policy's ``sim.swing_lift`` and ``sim.failed_foot_swings_next``
-    (which :meth:`MPCController.bind` refuses) do not apply to it."""
-    sim = dataclasses.replace(cfg.sim, swing_lift=0.0, failed_foot_swings_next=False)
+    episode time, so a policy's ``sim.swing_lift``, ``sim.swing_stride`` and
+    ``sim.failed_foot_swings_next`` (which :meth:`MPCController.bind` refuses) do not apply
+    to it."""
+    sim = dataclasses.replace(cfg.sim, swing_lift=0.0, swing_stride=0.0,
+                              failed_foot_swings_next=False)  # fmt: skip
     return dataclasses.replace(cfg, sim=sim)
 
 
@@ -156,6 +158,9 @@ class MPCController:
         if env.cfg.sim.swing_lift > 0.0:
             raise ConfigError("sim.swing_lift adds a swing to a policy's targets; the MPC "
                               "plans its own swings: leave it at 0 for the MPC")
+        if env.cfg.sim.swing_stride > 0.0:
+            raise ConfigError("sim.swing_stride adds a stride to a policy's targets; the MPC "
+                              "plans its own footholds: leave it at 0 for the MPC")
         c = self.cfg
         self.env = env
         self.W = W = env.num_worlds

@@ -17,7 +17,8 @@ feeds the policy (``magwarp.env.ClimbEnv._observe``, docs/observations.md):
    except in an episode's first ``settle_steps`` control steps, where they are the
    nominal pose (the env's ``sim.settle_steps``); with ``swing_lift`` (the env's
    ``sim.swing_lift``) the clock's swing lift is added to them
-   (``magwarp.kernels.reference.gait.swing_lift_targets_ref``);
+   (``magwarp.kernels.reference.gait.swing_lift_targets_ref``), and with
+   ``swing_stride`` its stride (``stride_targets_ref``);
 4. the EPM rule (:mod:`magwarp.deploy.epm`, ``sim`` or ``hardware``) turns the magnet
    commands and contact probabilities into the commanded magnet state and on/off pulses;
 5. the clock advances by the control period (float32 sum, as the env's episode time).
@@ -39,7 +40,11 @@ import numpy as np
 
 from magwarp.deploy.epm import EpmRule
 from magwarp.errors import MagwarpError
-from magwarp.kernels.reference.gait import advance_gait_time_failed, swing_lift_targets_ref
+from magwarp.kernels.reference.gait import (
+    advance_gait_time_failed,
+    stride_targets_ref,
+    swing_lift_targets_ref,
+)
 from magwarp.kernels.reference.observations import (
     ObservationLayout,
     observation_layout,
@@ -84,6 +89,12 @@ class PolicyInfo:
     lift to the joint targets. Older exports read 0."""
     swing_lift_dq: np.ndarray | None = None
     """(12,) joint motion per metre of lift [rad/m] the export was made with."""
+    swing_stride: float = 0.0
+    """Trained with the env's ``sim.swing_stride`` [m]: the runtime adds the clock's stride
+    to the joint targets. Older exports read 0."""
+    stride_geometry: dict | None = None
+    """The legs the stride's inverse kinematics uses: hip, foot (4, 3), side (4,) and dims
+    (offset, thigh, shank, knee_sign), as the export was made."""
 
     @classmethod
     def from_metadata(cls, meta: dict[str, str], source: str = "model") -> PolicyInfo:
@@ -110,6 +121,8 @@ class PolicyInfo:
                 swing_lift=float(meta.get("swing_lift", "0.0")),
                 swing_lift_dq=np.asarray(json.loads(meta.get("swing_lift_dq", "[]")),
                                          dtype=np.float32),
+                swing_stride=float(meta.get("swing_stride", "0.0")),
+                stride_geometry=json.loads(meta.get("stride_geometry", "null")),
             )  # fmt: skip
         except (KeyError, ValueError, TypeError) as e:
             raise DeployError(f"{source}: export metadata is incomplete ({e})") from None
@@ -122,6 +135,11 @@ class PolicyInfo:
             raise DeployError(f"{source}: nominal_q must hold 12 angles")
         if info.swing_lift > 0.0 and info.swing_lift_dq.shape != (12,):
             raise DeployError(f"{source}: swing_lift_dq must hold 12 rates")
+        if info.swing_stride > 0.0:
+            geo = info.stride_geometry
+            if not isinstance(geo, dict) or not {"hip", "foot", "side", "dims"} <= geo.keys():
+                raise DeployError(f"{source}: swing_stride needs stride_geometry (hip, foot, "
+                                  "side, dims)")  # fmt: skip
         return info
 
 
@@ -323,6 +341,14 @@ class ClimbRuntime:
             targets = swing_lift_targets_ref(clock, np.asarray(meas.command).reshape(-1, 3),
                                              self.time, settle, info.swing_lift_dq,
                                              info.swing_lift, targets)  # fmt: skip
+        if info.swing_stride > 0.0:
+            clock = self.gait_time if self.failed_foot_swings_next else self.time
+            geo = info.stride_geometry
+            targets = stride_targets_ref(clock, np.asarray(meas.command).reshape(-1, 3),
+                                         self.time, settle, np.asarray(geo["hip"]),
+                                         np.asarray(geo["foot"]), np.asarray(geo["side"]),
+                                         tuple(geo["dims"]), info.swing_stride,
+                                         targets)  # fmt: skip
         self.target_hist[:, 1] = self.target_hist[:, 0]
         self.target_hist[:, 0] = targets
         on, pulses = self.epm.step(actions[:, 12:16], out["contact_prob"])
