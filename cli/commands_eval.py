@@ -26,7 +26,9 @@ def evaluate(
         str | None,
         typer.Option(
             metavar="NAME",
-            help="Built-in controller: hold (nominal pose, magnets ON, standing command).",
+            help="Built-in controller: hold (nominal pose, magnets ON, standing command), "
+            "gait (the swing lift and stride priors without a policy, magnets on the clock) "
+            "or mpc (docs/mpc.md).",
         ),
     ] = None,
     episodes: Annotated[int, typer.Option(help="Episodes per condition (N).")] = 100,

@@ -76,6 +76,20 @@ def test_hold_on_the_wall_keeps_every_episode_at_p1_and_loses_every_one_at_p0(ho
     assert lost["tracking"]["speed"]["mean"] > 0.1
 
 
+def test_gait_prior_walks_on_the_wall_where_the_hold_stands(tmp_path):
+    """``--controller gait``: the swing lift and stride with nominal joint actions and the
+    clock's magnets walk on the wall at p_attach 1.0 under the moving commands, towards
+    the command (a positive tracking gain on every axis), and end no episode early."""
+    _main(["eval", "--controller", "gait", "--episodes", "4", "--worlds", "4", "--horizon", "3",
+           "--p-attach", "1.0", "--json", str(tmp_path / "gait.json")])  # fmt: skip
+    doc = _strict_loads((tmp_path / "gait.json").read_text())
+    (res,) = doc["results"]
+    assert doc["config"]["env"]["sim"]["swing_stride"] == 0.06
+    assert res["early_termination_rate"] == 0.0
+    assert res["tracking"]["speed"]["mean"] > 0.05
+    assert min(res["tracking"]["gain"].values()) > 0.1
+
+
 def test_json_schema_and_config(hold_run):
     doc, _ = hold_run
     check_schema(doc)

@@ -237,6 +237,39 @@ class HoldController:
         return self._actions, None
 
 
+class GaitController:
+    """The gait priors without a policy: nominal joint actions, the env's swing lift and
+    stride (``sim.swing_lift`` 2 cm and ``sim.swing_stride`` 6 cm unless ``--set``), the
+    gravity feed-forward and the gait rule on, each magnet OFF in its leg's swing window of
+    the clock and ON otherwise, the moving commands, the contact flag as the estimator.
+
+    A baseline for a policy trained with the priors: what they give before learning."""
+
+    name = "gait"
+    standing = False
+    default_label = "gait prior"
+
+    def base_env_config(self) -> EnvConfig:
+        base = EnvConfig()
+        sim = dataclasses.replace(base.sim, swing_lift=0.02, swing_stride=0.06,
+                                  gravity_feedforward=True,
+                                  failed_foot_swings_next=True)  # fmt: skip
+        return dataclasses.replace(base, sim=sim)
+
+    def bind(self, env) -> None:
+        import warp as wp
+
+        self._actions = env.actions.new_zeros(env.actions.shape)
+        self._swing = wp.to_torch(env.buf.swing)
+
+    def describe(self) -> dict[str, Any]:
+        return {}
+
+    def act(self, env):
+        self._actions[:, 12:] = 1.0 - self._swing.to(self._actions.dtype)
+        return self._actions, None
+
+
 class PolicyController:
     """A ``magwarp train`` checkpoint (.pt): deterministic actions of the concurrent policy,
     its estimator's contact probability as c~ (``ConcurrentPolicy.act_inference``)."""
@@ -398,7 +431,8 @@ def make_controller(controller: str | None, policy: str | None) -> Controller:
     if controller is not None and policy is not None:
         raise ConfigError("give either --policy or --controller, not both")
     if controller is None and policy is None:
-        raise ConfigError("nothing to evaluate: give --policy PATH.pt or --controller hold|mpc")
+        raise ConfigError("nothing to evaluate: give --policy PATH.pt or --controller "
+                          "hold|gait|mpc")  # fmt: skip
     if policy is not None:
         if policy == "pretrained":
             from magwarp.pretrained import pretrained_checkpoint
@@ -411,11 +445,14 @@ def make_controller(controller: str | None, policy: str | None) -> Controller:
         return PolicyController(Path(policy))
     if controller == "hold":
         return HoldController()
+    if controller == "gait":
+        return GaitController()
     if controller == "mpc":
         from magwarp.control.mpc import MPCController
 
         return MPCController()
-    raise ConfigError(f"unknown controller {controller!r} (use hold or mpc, or --policy PATH)")
+    raise ConfigError(f"unknown controller {controller!r} (use hold, gait or mpc, or --policy "
+                      "PATH)")  # fmt: skip
 
 
 # --------------------------------------------------------------------------- env setup
@@ -678,6 +715,7 @@ __all__ = [
     "ClockMagnets",
     "Controller",
     "EvalOptions",
+    "GaitController",
     "HoldController",
     "NotAvailableError",
     "PolicyController",
