@@ -93,6 +93,7 @@ _EXPORTS: dict[str, str] = {
     "stride_offset_ref": "reference.gait",
     "leg_ik": "reference.gait",
     "stride_targets": "gait",
+    "stride_offsets": "gait",
     # rewards and termination
     "REWARD_TERMS": "reference.rewards",
     "RewardParams": "reference.rewards",

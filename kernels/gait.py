@@ -20,7 +20,7 @@ from .observations import _in_swing_window, _leg_phase
 from .reference.gait import EDGE_NUDGE, STANCE_FRACTION
 from .reference.observations import GAIT_PERIOD
 
-__all__ = ["advance_gait_time", "stride_targets", "swing_lift_targets"]
+__all__ = ["advance_gait_time", "stride_offsets", "stride_targets", "swing_lift_targets"]
 
 _EDGE_NUDGE = wp.constant(EDGE_NUDGE)
 _STANCE_FRACTION = wp.constant(STANCE_FRACTION)
@@ -169,6 +169,46 @@ def _leg_ik(p: wp.vec3, hip: wp.vec3, yd: float, l1: float, l2: float, knee_sign
     return wp.vec3(a, f, k)
 
 
+@wp.func
+def _stride_offset(
+    cmd: wp.vec3,
+    r: wp.vec3,
+    t: float,
+    settle_time: float,
+    half_stride: float,
+    period: float,
+    gait_t: float,
+    leg: int,
+) -> wp.vec3:
+    # the ankle's offset from its nominal place in the base's xy plane (z = 0); the caller
+    # has checked the command and the settle time
+    # half the distance the base covers over a stance, at this ankle: (v + wz x r) Ts / 2
+    half = 0.5 * _STANCE_FRACTION * period
+    ax = (cmd[0] - cmd[2] * r[1]) * half
+    ay = (cmd[1] + cmd[2] * r[0]) * half
+    n = wp.sqrt(ax * ax + ay * ay)
+    scale = wp.min(1.0, half_stride / wp.max(n, 1.0e-12))
+    scale = scale * wp.clamp((t - settle_time) / period, 0.0, 1.0)
+    ph = _leg_phase(gait_t, period, leg)
+    c = float(1.0)  # noqa: UP018 (a dynamic Warp variable, reassigned below)
+    if _in_swing_window(ph) != 0:
+        c = -wp.cos(2.0 * ph)  # -1 at lift-off, +1 at touchdown
+    elif ph >= 0.5 * wp.pi:
+        c = 1.0 - 2.0 * (ph - 0.5 * wp.pi) / (2.0 * wp.pi * _STANCE_FRACTION)
+    else:
+        c = -1.0  # phase 0: the stance's end
+    return wp.vec3(c * scale * ax, c * scale * ay, 0.0)
+
+
+@wp.func
+def _stride_live(cmd: wp.vec3, t: float, settle_time: float) -> int:
+    if cmd[0] == 0.0 and cmd[1] == 0.0 and cmd[2] == 0.0:
+        return 0
+    if t < settle_time:
+        return 0
+    return 1
+
+
 @wp.kernel
 def _stride_kernel(
     gait_time: wp.array[wp.float32],
@@ -188,34 +228,63 @@ def _stride_kernel(
 ):
     w, leg = wp.tid()
     cmd = command[w]
-    if cmd[0] == 0.0 and cmd[1] == 0.0 and cmd[2] == 0.0:
-        return
     t = ep_time[w]
-    if t < settle_time:
+    if _stride_live(cmd, t, settle_time) == 0:
         return
     r = foot[leg]
-    # half the distance the base covers over a stance, at this ankle: (v + wz x r) Ts / 2
-    half = 0.5 * _STANCE_FRACTION * period
-    ax = (cmd[0] - cmd[2] * r[1]) * half
-    ay = (cmd[1] + cmd[2] * r[0]) * half
-    n = wp.sqrt(ax * ax + ay * ay)
-    scale = wp.min(1.0, half_stride / wp.max(n, 1.0e-12))
-    scale = scale * wp.clamp((t - settle_time) / period, 0.0, 1.0)
-    ph = _leg_phase(gait_time[w], period, leg)
-    c = float(1.0)  # noqa: UP018 (a dynamic Warp variable, reassigned below)
-    if _in_swing_window(ph) != 0:
-        c = -wp.cos(2.0 * ph)  # -1 at lift-off, +1 at touchdown
-    elif ph >= 0.5 * wp.pi:
-        c = 1.0 - 2.0 * (ph - 0.5 * wp.pi) / (2.0 * wp.pi * _STANCE_FRACTION)
-    else:
-        c = -1.0  # phase 0: the stance's end
+    p = r + _stride_offset(cmd, r, t, settle_time, half_stride, period, gait_time[w], leg)
     yd = side[leg] * offset
-    p = wp.vec3(r[0] + c * scale * ax, r[1] + c * scale * ay, r[2])
     q = _leg_ik(p, hip[leg], yd, thigh, shank, knee_sign)
     dq = q - _leg_ik(r, hip[leg], yd, thigh, shank, knee_sign)
     dq = wp.vec3(_wrap_angle(dq[0]), dq[1], dq[2])
     for j in range(3):
         target[w, 3 * leg + j] = target[w, 3 * leg + j] + dq[j]
+
+
+@wp.kernel
+def _stride_offsets_kernel(
+    gait_time: wp.array[wp.float32],
+    command: wp.array[wp.vec3],
+    ep_time: wp.array[wp.float32],
+    settle_time: float,
+    foot: wp.array[wp.vec3],
+    half_stride: float,
+    period: float,
+    out: wp.array2d[wp.vec3],
+):
+    w, leg = wp.tid()
+    cmd = command[w]
+    t = ep_time[w]
+    o = wp.vec3(0.0, 0.0, 0.0)
+    if _stride_live(cmd, t, settle_time) != 0:
+        o = _stride_offset(cmd, foot[leg], t, settle_time, half_stride, period, gait_time[w], leg)
+    out[w, leg] = o
+
+
+def stride_offsets(
+    gait_time: wp.array,
+    command: wp.array,
+    ep_time: wp.array,
+    settle_time: float,
+    foot: wp.array,
+    half_stride: float,
+    out: wp.array,
+    period: float = GAIT_PERIOD,
+) -> None:
+    """The stride's ankle offsets from the nominal ankles, (W, 4) vec3 in the base frame
+    (z = 0) [m], written to ``out``: where :func:`stride_targets` puts each ankle. Arguments
+    as there.
+
+    Twin: ``magwarp.kernels.reference.gait.stride_offset_ref`` (its x, y).
+    """
+    wp.launch(
+        _stride_offsets_kernel,
+        dim=out.shape,
+        inputs=[gait_time, command, ep_time, float(settle_time), foot, float(half_stride),
+                float(period)],
+        outputs=[out],
+        device=out.device,
+    )  # fmt: skip
 
 
 def stride_targets(

@@ -177,6 +177,12 @@ class ObservationSettings:
     leg ON while any other leg is unattached (a failed draw, a foot not yet down), so the
     gait waits for three-leg support instead of leaving the robot on two feet. Off: the
     clock's stance indicator alone. Forced releases and the evaluation do not use it."""
+    stride_relative: bool = False
+    """With env.sim.swing_stride: the policy observes its joint positions (and their
+    history) and its ankle positions less the stride's joint and ankle offsets of the next
+    step, and R_jp measures the posture about the stride, so the walk looks to the policy
+    and the posture penalty like a step in place (docs/env.md, "Swing stride"). Off: the
+    measured positions, and R_jp about the nominal pose."""
 
 
 @dataclass(frozen=True)

@@ -154,6 +154,9 @@ class StepBuffers:
         m["foot_z"] = z((W, 4))
         m["q"], m["qd"], m["qdd"] = z((W, 12)), z((W, 12)), z((W, 12))
         self.meas = m
+        # the joint and ankle positions less the stride (env.observations.stride_relative)
+        self.stride_dq, self.q_rel = z((W, 12)), z((W, 12))
+        self.stride_foot, self.foot_rel = z((W, 4), wp.vec3), z((W, 4), wp.vec3)
         self.phase = z((W, 4))
         self.reward_phase = z((W, 4))  # the phase R_g/R_fh judge (env.reward.swing_hold)
         self.swing = z((W, 4), wp.int32)
@@ -268,6 +271,7 @@ class ClimbEnv:
             self._hip = wp.array(hip.astype(np.float32), dtype=wp.vec3)
             self._foot_nominal = wp.array(foot.astype(np.float32), dtype=wp.vec3)
             self._leg_side = wp.array(side.astype(np.float32), dtype=wp.float32)
+            self._stride_relative = cfg.observations.stride_relative and cfg.sim.swing_stride > 0
             krng.seed_rng(cfg.seed, self.buf.rng)
             self.forced_release_worlds = round(cfg.exploration.forced_release * W)
             forced = np.zeros(W, dtype=np.int32)
@@ -644,6 +648,7 @@ class ClimbEnv:
         kst.estimate_torque(b.target_applied, b.meas["q"], b.meas["qd"], b.kp_abs, b.kd_abs,
                             b.feedforward, self.robot.actuator.effort_limit, b.tau)  # fmt: skip
         m = b.meas
+        q_posture = self._stride_frame()[0] if self._stride_relative else m["q"]
         phase = b.phase
         if self.cfg.reward.swing_hold:
             kmag.hold_swing_for_support(b.phase, self.adhesion.attached, b.reward_phase)
@@ -657,7 +662,7 @@ class ClimbEnv:
             contact = b.reward_contact
         krew.compute_rewards(
             self.reward_params, m["base_lin_vel_h"], m["base_ang_vel_h"], m["base_up"],
-            b.command, phase, m["foot_z"], m["foot_vel"], contact, m["q"],
+            b.command, phase, m["foot_z"], m["foot_vel"], contact, q_posture,
             self._nominal_q, m["qd"], m["qdd"], b.tau, b.act, b.act_prev, b.act_prev2,
             b.magnet, b.sched_kappa, b.sched_smooth_on, b.terms, b.factor, b.reward,
         )  # fmt: skip
@@ -691,17 +696,18 @@ class ClimbEnv:
         # Reset worlds moved: measure again so the observation, the privileged state and
         # the estimator targets all describe the state the next action sees.
         self._measure()
-        kobs.reset_history(b.reset_mask, b.q_hist, b.meas["q"])
-        kobs.reset_history(b.reset_mask, b.qd_hist, b.meas["qd"])
+        m = b.meas
+        q, foot = self._stride_frame() if self._stride_relative else (m["q"], m["foot_pos_b"])
+        kobs.reset_history(b.reset_mask, b.q_hist, q)
+        kobs.reset_history(b.reset_mask, b.qd_hist, m["qd"])
         self._privileged()
         krng.uniform_fill(b.rng, b.u_noise)
-        m = b.meas
         kobs.assemble_observations(
-            self._obs_consts, m["q"], m["qd"], b.target_hist, b.q_hist, b.qd_hist,
-            m["gravity_b"], m["ang_vel_b"], m["foot_pos_b"], b.gait_time, b.command, b.u_noise,
+            self._obs_consts, q, m["qd"], b.target_hist, b.q_hist, b.qd_hist,
+            m["gravity_b"], m["ang_vel_b"], foot, b.gait_time, b.command, b.u_noise,
             b.noise_scale, b.ori_bias, b.obs_filter, b.first_step, b.obs,
         )  # fmt: skip
-        kobs.push_history(b.q_hist, m["q"])
+        kobs.push_history(b.q_hist, q)
         kobs.push_history(b.qd_hist, m["qd"])
         b.first_step.zero_()
         # what a forced release of every world would let an always-ON command through: 0
@@ -710,6 +716,23 @@ class ClimbEnv:
                             self._every_world, b.magnet_target)  # fmt: skip
         if self.cfg.observations.magnet_target_hold:
             kmag.hold_for_support(b.magnet_target, b.support, b.magnet_target)
+
+    def _stride_frame(self) -> tuple[wp.array, wp.array]:
+        """The measured joint positions and base-frame ankles less the offsets the stride
+        gives the next step (``env.observations.stride_relative``): (W, 12), (W, 4) vec3."""
+        b, sim = self.buf, self.cfg.sim
+        settle = (sim.settle_steps - 0.5) * self.control_dt
+        b.stride_dq.zero_()
+        kgait.stride_targets(b.gait_time, b.command, b.ep_time, settle, self._hip,
+                             self._foot_nominal, self._leg_side, self._leg_dims,
+                             sim.swing_stride, b.stride_dq)  # fmt: skip
+        kgait.stride_offsets(b.gait_time, b.command, b.ep_time, settle, self._foot_nominal,
+                             sim.swing_stride, b.stride_foot)  # fmt: skip
+        m = b.meas
+        wp.launch(_less_stride, dim=self.num_worlds,
+                  inputs=[m["q"], b.stride_dq, m["foot_pos_b"], b.stride_foot],
+                  outputs=[b.q_rel, b.foot_rel])  # fmt: skip
+        return b.q_rel, b.foot_rel
 
     def _privileged(self) -> None:
         b, m = self.buf, self.buf.meas
@@ -835,6 +858,22 @@ def _write_model_params(
         joint_damping[ankle_dof[w, k]] = ankle_kd[w]
     for j in range(foot_shape.shape[1]):
         shape_mu[foot_shape[w, j]] = friction[w]
+
+
+@wp.kernel
+def _less_stride(
+    q: wp.array2d[wp.float32],
+    dq: wp.array2d[wp.float32],
+    foot: wp.array2d[wp.vec3],
+    foot_offset: wp.array2d[wp.vec3],
+    q_rel: wp.array2d[wp.float32],
+    foot_rel: wp.array2d[wp.vec3],
+):
+    w = wp.tid()
+    for j in range(12):
+        q_rel[w, j] = q[w, j] - dq[w, j]
+    for i in range(4):
+        foot_rel[w, i] = foot[w, i] - foot_offset[w, i]
 
 
 @wp.kernel

@@ -311,25 +311,33 @@ def test_missing_or_broken_onnx_file_is_one_line(model, tmp_path, capsys):
         assert e.value.code == 2 and len(err.splitlines()) == 1 and needle in err, err
 
 
-@pytest.mark.parametrize("sim", [{"swing_lift": 0.02}, {"swing_lift": 0.02, "swing_stride": 0.06}],
-                         ids=["lift", "lift+stride"])  # fmt: skip
-def test_runtime_adds_the_envs_swing_priors_to_its_joint_targets(sim, tmp_path,
+@pytest.mark.parametrize(
+    ("sim", "relative"),
+    [({"swing_lift": 0.02}, False), ({"swing_lift": 0.02, "swing_stride": 0.06}, False),
+     ({"swing_lift": 0.02, "swing_stride": 0.06}, True)],
+    ids=["lift", "lift+stride", "lift+stride, relative"],
+)  # fmt: skip
+def test_runtime_adds_the_envs_swing_priors_to_its_joint_targets(sim, relative, tmp_path,
                                                                   torch_one_thread):  # fmt: skip
-    """A policy trained with ``sim.swing_lift`` (and ``sim.swing_stride``): its export
-    carries them, and the runtime's joint targets are the env's, priors included, step by
-    step."""
-    ckpt = random_checkpoint(tmp_path / "prior.pt", seed=2, **sim)
+    """A policy trained with ``sim.swing_lift`` (and ``sim.swing_stride``, observed with
+    ``observations.stride_relative`` or not): its export carries them, and the runtime's
+    joint targets are the env's, priors included, step by step (so its observations are
+    the env's too)."""
+    ckpt = random_checkpoint(tmp_path / "prior.pt", seed=2,
+                             observations={"stride_relative": relative}, **sim)  # fmt: skip
     main(["export", "--policy", str(ckpt), "--out", str(tmp_path / "prior.onnx")])
     model = {"ckpt": ckpt, "onnx": tmp_path / "prior.onnx"}
     env, _pc, oc = _env_and_controllers(model)
     info = oc.runtime.info
     assert env.cfg.sim.swing_lift == info.swing_lift == 0.02
     assert env.cfg.sim.swing_stride == info.swing_stride == sim.get("swing_stride", 0.0)
+    assert env.cfg.observations.stride_relative == info.stride_relative == relative
     env.reset()
     nominal = info.nominal_q
-    diff, lifted = 0.0, 0
+    diff, lifted, obs_diff = 0.0, 0, 0.0
     for _ in range(50):
         actions, contact = oc.act(env)
+        obs_diff = max(obs_diff, float(np.abs(oc.last.obs - env.obs.numpy()).max()))
         env.step(actions, contact_prob=contact)
         live = env.done.numpy() == 0  # an ended world's targets are reset
         got = oc.last.joint_targets[live]
@@ -337,5 +345,5 @@ def test_runtime_adds_the_envs_swing_priors_to_its_joint_targets(sim, tmp_path,
         plain = nominal + 0.5 * np.clip(oc.last.actions[live, :12], -4, 4)
         settling = np.all(got == nominal, axis=1)  # the settle step: nominal, no prior
         lifted += int(((np.abs(got - plain) > 1e-3).any(axis=1) & ~settling).sum())
-    assert diff <= TOL
+    assert diff <= TOL and obs_diff <= TOL, (diff, obs_diff)
     assert lifted > 20  # the prior is there, not only equal on both sides

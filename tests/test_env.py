@@ -588,6 +588,43 @@ def test_swing_stride_walks_the_robot_on_the_wall_at_the_commanded_velocity():
     np.testing.assert_allclose(mean_vel[0.06], [[0.1, 0.05, 0.2]] * 2, atol=0.04)
 
 
+def test_stride_relative_posture_penalty_measures_the_posture_about_the_stride():
+    """``env.observations.stride_relative``: R_jp is alpha |q - q_nominal - dq_stride|^2,
+    dq_stride the twin's stride of the next step at the step's end (gait and episode time
+    after the step), step by step on the wall while the stride walks the robot."""
+    from magwarp.kernels.reference.gait import stride_targets_ref
+    from magwarp.kernels.reference.rewards import TERM_INDEX, r_joint_pos
+
+    from magwarp.config import ObservationSettings
+    from magwarp.control.kinematics import LegKinematics
+
+    sim = dataclasses.replace(SimConfig(), swing_lift=0.02, swing_stride=0.06,
+                              gravity_feedforward=True)  # fmt: skip
+    env = make_env(3, theta_deg=90.0, p_attach=1.0, sim=sim,
+                   commands=CommandSettings(standing_fraction=0.0),
+                   observations=ObservationSettings(stride_relative=True))  # fmt: skip
+    hip, foot, side, dims = LegKinematics.from_params(env.robot).stride_geometry()
+    params = env.cfg.reward.params()
+    q_nom = env.rl.nominal_q
+    settle = (sim.settle_steps - 0.5) * env.control_dt
+    env.reset()
+    moved = 0.0
+    for _ in range(60):
+        a = hold_actions(env, 1.0)
+        a[:, 12:] = 1.0 - torch.from_numpy(env.buf.swing.numpy().astype(np.float32))
+        env.step(a)
+        live = env.done.numpy() == 0
+        q, command = env.buf.meas["q"].numpy(), env.buf.command.numpy()
+        dq = stride_targets_ref(env.buf.gait_time.numpy(), command, env.buf.ep_time.numpy(),
+                                settle, hip, foot, side, dims, 0.06,
+                                np.zeros_like(q))  # fmt: skip
+        want = r_joint_pos(q - dq, q_nom, command, params)
+        got = env.terms.numpy()[:, TERM_INDEX["jp"]]
+        np.testing.assert_allclose(got[live], want[live], rtol=1e-4, atol=1e-6)
+        moved = max(moved, float(np.abs(dq).max()))
+    assert moved > 0.05  # the stride moved the reference, not only the nominal pose
+
+
 def test_swing_stride_out_of_range_is_a_config_error():
     with pytest.raises(ConfigError, match="swing_stride"):
         SimConfig(swing_stride=0.3)

@@ -23,9 +23,12 @@ from magwarp.config import to_dict
 TOL = 1e-5
 
 
-def random_checkpoint(path: Path, seed: int = 0, **sim: object) -> Path:
+def random_checkpoint(
+    path: Path, seed: int = 0, observations: dict | None = None, **sim: object
+) -> Path:
     """A learner checkpoint with the env's dimensions and random weights / statistics;
-    ``sim`` sets fields of its training config's ``env.sim``."""
+    ``sim`` sets fields of its training config's ``env.sim``, ``observations`` those of
+    its ``env.observations``."""
     from magwarp.env import PRIVILEGED_SIZE
     from magwarp.rl import OnPolicyRunner, PPOConfig, ToyVecEnv, save_checkpoint
     from magwarp.train import TrainConfig
@@ -50,6 +53,7 @@ def random_checkpoint(path: Path, seed: int = 0, **sim: object) -> Path:
         pol.obs_normalizer.merge(100.0, mean, 0.5 + 1.5 * torch.rand(P, generator=g))
     saved = {"preset": "smoke", "ablation": "full", "config": to_dict(cfg)}
     saved["config"]["env"]["sim"].update(sim)
+    saved["config"]["env"]["observations"].update(observations or {})
     extra = {
         "obs_layout_hash": layout.hash(),
         "config": json.dumps(saved, default=str),

@@ -42,6 +42,7 @@ from magwarp.deploy.epm import EpmRule
 from magwarp.errors import MagwarpError
 from magwarp.kernels.reference.gait import (
     advance_gait_time_failed,
+    stride_offset_ref,
     stride_targets_ref,
     swing_lift_targets_ref,
 )
@@ -92,6 +93,9 @@ class PolicyInfo:
     swing_stride: float = 0.0
     """Trained with the env's ``sim.swing_stride`` [m]: the runtime adds the clock's stride
     to the joint targets. Older exports read 0."""
+    stride_relative: bool = False
+    """Trained with the env's ``observations.stride_relative``: the runtime observes the
+    joint and ankle positions less the stride's offsets. Older exports read False."""
     stride_geometry: dict | None = None
     """The legs the stride's inverse kinematics uses: hip, foot (4, 3), side (4,) and dims
     (offset, thigh, shank, knee_sign), as the export was made."""
@@ -123,6 +127,7 @@ class PolicyInfo:
                                          dtype=np.float32),
                 swing_stride=float(meta.get("swing_stride", "0.0")),
                 stride_geometry=json.loads(meta.get("stride_geometry", "null")),
+                stride_relative=meta.get("stride_relative", "False") == "True",
             )  # fmt: skip
         except (KeyError, ValueError, TypeError) as e:
             raise DeployError(f"{source}: export metadata is incomplete ({e})") from None
@@ -281,6 +286,14 @@ class ClimbRuntime:
         B, layout = self.num_robots, self.info.layout
         q = np.asarray(meas.q, np.float32).reshape(B, 12)
         qd = np.asarray(meas.qd, np.float32).reshape(B, 12)
+        foot = np.asarray(meas.foot_pos_b, np.float32).reshape(B, 12)
+        if self.info.stride_relative and self.info.swing_stride > 0.0:
+            # the offsets this step's stride gives (the env's _stride_frame)
+            zero = np.zeros((B, 12), np.float32)
+            q = (q - self._stride(meas, zero)).astype(np.float32)
+            off = np.zeros((B, 4, 3))
+            off[..., :2] = self._stride(meas, None)
+            foot = (foot - off.reshape(B, 12)).astype(np.float32)
         s = self.starting
         self.q_hist[s] = q[s, None, :]
         self.qd_hist[s] = qd[s, None, :]
@@ -288,7 +301,7 @@ class ClimbRuntime:
             layout, q, qd, self.target_hist, self.q_hist, self.qd_hist,
             np.asarray(meas.gravity_b, np.float32).reshape(B, 3),
             np.asarray(meas.ang_vel_b, np.float32).reshape(B, 3),
-            np.asarray(meas.foot_pos_b, np.float32).reshape(B, 12),
+            foot,
             self.gait_time if self.failed_foot_swings_next else self.time,
             np.asarray(meas.command, np.float32).reshape(B, 3),
             None if noise is None else noise.uniforms[:, : layout.n_noise],
@@ -306,6 +319,20 @@ class ClimbRuntime:
         self.qd_hist[:, 0] = qd
         self.starting[:] = False
         return self.filt.copy()
+
+    def _stride(self, meas: Measurement, targets: np.ndarray | None) -> np.ndarray:
+        """``targets`` (B, 12) plus the stride of this step, or with ``targets`` None the
+        ankles' (B, 4, 2) offsets (the env's ``sim.swing_stride``)."""
+        info, geo = self.info, self.info.stride_geometry
+        clock = self.gait_time if self.failed_foot_swings_next else self.time
+        command = np.asarray(meas.command).reshape(-1, 3)
+        settle = (info.settle_steps - 0.5) * self.control_dt
+        foot = np.asarray(geo["foot"])
+        if targets is None:
+            return stride_offset_ref(clock, command, self.time, settle, foot, info.swing_stride)
+        return stride_targets_ref(clock, command, self.time, settle, np.asarray(geo["hip"]), foot,
+                                  np.asarray(geo["side"]), tuple(geo["dims"]),
+                                  info.swing_stride, targets)  # fmt: skip
 
     def _advance_gait(self, meas: Measurement) -> None:
         """With the gait rule, the previous step's advance of the gait time, from the pads'
@@ -336,21 +363,16 @@ class ClimbRuntime:
         settling = self.time < np.float32(settle)
         clipped = np.where(settling[:, None], np.float32(0.0), clipped)
         targets = (info.nominal_q + np.float32(info.action_scale) * clipped).astype(np.float32)
+        # the observation's previous targets are the policy's own, without the priors (the env's)
+        self.target_hist[:, 1] = self.target_hist[:, 0]
+        self.target_hist[:, 0] = targets
         if info.swing_lift > 0.0:
             clock = self.gait_time if self.failed_foot_swings_next else self.time
             targets = swing_lift_targets_ref(clock, np.asarray(meas.command).reshape(-1, 3),
                                              self.time, settle, info.swing_lift_dq,
                                              info.swing_lift, targets)  # fmt: skip
         if info.swing_stride > 0.0:
-            clock = self.gait_time if self.failed_foot_swings_next else self.time
-            geo = info.stride_geometry
-            targets = stride_targets_ref(clock, np.asarray(meas.command).reshape(-1, 3),
-                                         self.time, settle, np.asarray(geo["hip"]),
-                                         np.asarray(geo["foot"]), np.asarray(geo["side"]),
-                                         tuple(geo["dims"]), info.swing_stride,
-                                         targets)  # fmt: skip
-        self.target_hist[:, 1] = self.target_hist[:, 0]
-        self.target_hist[:, 0] = targets
+            targets = self._stride(meas, targets)
         on, pulses = self.epm.step(actions[:, 12:16], out["contact_prob"])
         self.time = (self.time + np.float32(self.control_dt)).astype(np.float32)
         return StepOutput(targets, on, pulses, actions, out["contact_prob"], out["lin_vel"],
