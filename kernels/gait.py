@@ -88,6 +88,16 @@ def advance_gait_time(
     )
 
 
+@wp.func
+def _prior_live(cmd: wp.vec3, t: float, settle_time: float) -> int:
+    # the swing priors act under a moving command, after the settle steps
+    if cmd[0] == 0.0 and cmd[1] == 0.0 and cmd[2] == 0.0:
+        return 0
+    if t < settle_time:
+        return 0
+    return 1
+
+
 @wp.kernel
 def _swing_lift_kernel(
     gait_time: wp.array[wp.float32],
@@ -101,10 +111,7 @@ def _swing_lift_kernel(
 ):
     w, k = wp.tid()
     leg = k // 3
-    cmd = command[w]
-    if cmd[0] == 0.0 and cmd[1] == 0.0 and cmd[2] == 0.0:
-        return
-    if ep_time[w] < settle_time:
+    if _prior_live(command[w], ep_time[w], settle_time) == 0:
         return
     # the clock's own phase and swing window (kernels.observations)
     ph = _leg_phase(gait_time[w], period, leg)
@@ -200,15 +207,6 @@ def _stride_offset(
     return wp.vec3(c * scale * ax, c * scale * ay, 0.0)
 
 
-@wp.func
-def _stride_live(cmd: wp.vec3, t: float, settle_time: float) -> int:
-    if cmd[0] == 0.0 and cmd[1] == 0.0 and cmd[2] == 0.0:
-        return 0
-    if t < settle_time:
-        return 0
-    return 1
-
-
 @wp.kernel
 def _stride_kernel(
     gait_time: wp.array[wp.float32],
@@ -229,7 +227,7 @@ def _stride_kernel(
     w, leg = wp.tid()
     cmd = command[w]
     t = ep_time[w]
-    if _stride_live(cmd, t, settle_time) == 0:
+    if _prior_live(cmd, t, settle_time) == 0:
         return
     r = foot[leg]
     p = r + _stride_offset(cmd, r, t, settle_time, half_stride, period, gait_time[w], leg)
@@ -256,7 +254,7 @@ def _stride_offsets_kernel(
     cmd = command[w]
     t = ep_time[w]
     o = wp.vec3(0.0, 0.0, 0.0)
-    if _stride_live(cmd, t, settle_time) != 0:
+    if _prior_live(cmd, t, settle_time) != 0:
         o = _stride_offset(cmd, foot[leg], t, settle_time, half_stride, period, gait_time[w], leg)
     out[w, leg] = o
 
