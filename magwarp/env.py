@@ -648,7 +648,7 @@ class ClimbEnv:
         kst.estimate_torque(b.target_applied, b.meas["q"], b.meas["qd"], b.kp_abs, b.kd_abs,
                             b.feedforward, self.robot.actuator.effort_limit, b.tau)  # fmt: skip
         m = b.meas
-        q_posture = self._stride_frame()[0] if self._stride_relative else m["q"]
+        q_posture = self._stride_frame(feet=False)[0] if self._stride_relative else m["q"]
         phase = b.phase
         if self.cfg.reward.swing_hold:
             kmag.hold_swing_for_support(b.phase, self.adhesion.attached, b.reward_phase)
@@ -717,20 +717,22 @@ class ClimbEnv:
         if self.cfg.observations.magnet_target_hold:
             kmag.hold_for_support(b.magnet_target, b.support, b.magnet_target)
 
-    def _stride_frame(self) -> tuple[wp.array, wp.array]:
+    def _stride_frame(self, feet: bool = True) -> tuple[wp.array, wp.array]:
         """The measured joint positions and base-frame ankles less the offsets the stride
-        gives the next step (``env.observations.stride_relative``): (W, 12), (W, 4) vec3."""
+        gives the next step (``env.observations.stride_relative``): (W, 12), (W, 4) vec3
+        (the ankles left as they were with ``feet`` False)."""
         b, sim = self.buf, self.cfg.sim
         settle = (sim.settle_steps - 0.5) * self.control_dt
         b.stride_dq.zero_()
         kgait.stride_targets(b.gait_time, b.command, b.ep_time, settle, self._hip,
                              self._foot_nominal, self._leg_side, self._leg_dims,
                              sim.swing_stride, b.stride_dq)  # fmt: skip
-        kgait.stride_offsets(b.gait_time, b.command, b.ep_time, settle, self._foot_nominal,
-                             sim.swing_stride, b.stride_foot)  # fmt: skip
+        if feet:
+            kgait.stride_offsets(b.gait_time, b.command, b.ep_time, settle, self._foot_nominal,
+                                 sim.swing_stride, b.stride_foot)  # fmt: skip
         m = b.meas
         wp.launch(_less_stride, dim=self.num_worlds,
-                  inputs=[m["q"], b.stride_dq, m["foot_pos_b"], b.stride_foot],
+                  inputs=[m["q"], b.stride_dq, m["foot_pos_b"], b.stride_foot, int(feet)],
                   outputs=[b.q_rel, b.foot_rel])  # fmt: skip
         return b.q_rel, b.foot_rel
 
@@ -866,14 +868,16 @@ def _less_stride(
     dq: wp.array2d[wp.float32],
     foot: wp.array2d[wp.vec3],
     foot_offset: wp.array2d[wp.vec3],
+    feet: int,
     q_rel: wp.array2d[wp.float32],
     foot_rel: wp.array2d[wp.vec3],
 ):
     w = wp.tid()
     for j in range(12):
         q_rel[w, j] = q[w, j] - dq[w, j]
-    for i in range(4):
-        foot_rel[w, i] = foot[w, i] - foot_offset[w, i]
+    if feet != 0:
+        for i in range(4):
+            foot_rel[w, i] = foot[w, i] - foot_offset[w, i]
 
 
 @wp.kernel

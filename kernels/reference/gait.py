@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .observations import GAIT_PERIOD, N_LEGS
+from .observations import GAIT_PERIOD, N_LEGS, clock_fraction_f32
 
 # a jump that float rounding lands just before its window's start is moved this far in
 EDGE_NUDGE = 1.0e-4  # of the period
@@ -78,11 +78,7 @@ def swing_lift_targets_ref(
 ) -> np.ndarray:
     """Twin of :func:`magwarp.kernels.gait.swing_lift_targets`: (W, 12) float32 targets."""
     f32 = np.float32
-    legs = np.arange(N_LEGS)
-    frac = np.asarray(gait_time, dtype=f32)[:, None] / f32(period) + (legs + 1).astype(f32) * f32(
-        0.25
-    )
-    frac = frac - np.floor(frac)
+    frac = clock_fraction_f32(gait_time, period)
     swing = (frac > 0.0) & (frac < 0.25)
     moving = np.any(np.asarray(command) != 0.0, axis=1)
     live = moving & (np.asarray(ep_time, dtype=f32) >= f32(settle_time))
@@ -139,11 +135,7 @@ def stride_offset_ref(
     f32 = np.float32
     cmd = np.asarray(command, dtype=np.float64).reshape(-1, 3)
     t_ep = np.asarray(ep_time, dtype=f32)
-    legs = np.arange(N_LEGS)
-    frac = np.asarray(gait_time, dtype=f32)[:, None] / f32(period) + (legs + 1).astype(f32) * f32(
-        0.25
-    )
-    frac = (frac - np.floor(frac)).astype(np.float64)
+    frac = clock_fraction_f32(gait_time, period).astype(np.float64)
     foot = np.asarray(foot, dtype=np.float64)
     # the base's velocity at each nominal ankle, v + wz x r
     vel = np.stack([cmd[:, None, 0] - cmd[:, None, 2] * foot[None, :, 1],
@@ -175,11 +167,23 @@ def stride_targets_ref(
     """Twin of :func:`magwarp.kernels.gait.stride_targets`: (W, 12) float32 targets.
     ``dims`` = (offset, thigh, shank, knee_sign)."""
     off = stride_offset_ref(gait_time, command, ep_time, settle_time, foot, half_stride, period)
+    dq = stride_joint_offsets_ref(off, hip, foot, side, dims)
+    return (np.asarray(target, dtype=np.float64) + dq).astype(np.float32)
+
+
+def stride_joint_offsets_ref(
+    offset: np.ndarray,
+    hip: np.ndarray,
+    foot: np.ndarray,
+    side: np.ndarray,
+    dims: tuple[float, float, float, float],
+) -> np.ndarray:
+    """(W, 12) float64 joint offsets that move the nominal ankles ``foot`` (4, 3) by the
+    stride's ``offset`` (W, 4, 2) in the base's xy plane (inverse kinematics of the moved
+    ankle less that of the nominal one)."""
     foot = np.asarray(foot, dtype=np.float64)
-    p = foot[None].repeat(off.shape[0], axis=0)
-    p[..., :2] += off
-    q = leg_ik(p, hip, side, *dims)
-    q0 = leg_ik(foot, hip, side, *dims)
-    dq = q - q0[None]
+    p = foot[None].repeat(offset.shape[0], axis=0)
+    p[..., :2] += offset
+    dq = leg_ik(p, hip, side, *dims) - leg_ik(foot, hip, side, *dims)[None]
     dq[..., 0] = (dq[..., 0] + np.pi) % (2.0 * np.pi) - np.pi
-    return (np.asarray(target, dtype=np.float64) + dq.reshape(-1, 12)).astype(np.float32)
+    return dq.reshape(-1, 12)

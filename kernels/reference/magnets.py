@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .observations import GAIT_PERIOD, N_LEGS
+from .observations import GAIT_PERIOD, clock_fraction_f32
 from .rewards import HALF_PI, wrap_phase
 
 
@@ -15,11 +15,7 @@ def clock_swing_f32(t: np.ndarray, period: float = GAIT_PERIOD) -> np.ndarray:
     ``floor``, ``phi = 2 pi frac``, swing iff ``0 < phi < pi / 2``.
     """
     f32 = np.float32
-    t = np.asarray(t, dtype=f32)[:, None]
-    off = (np.arange(N_LEGS, dtype=f32) + f32(1.0)) * f32(0.25)
-    frac = t / f32(period) + off
-    frac = frac - np.floor(frac)
-    phase = f32(2.0 * np.pi) * frac
+    phase = f32(2.0 * np.pi) * clock_fraction_f32(t, period)
     return (phase > f32(0.0)) & (phase < f32(0.5 * np.pi))
 
 

@@ -92,6 +92,15 @@ def gait_phase(t: np.ndarray | float, period: float = GAIT_PERIOD) -> np.ndarray
     return 2.0 * np.pi * t[:, None] / period + 0.5 * np.pi * i[None, :]
 
 
+def clock_fraction_f32(t: np.ndarray, period: float = GAIT_PERIOD) -> np.ndarray:
+    """(W, 4) float32 wrapped cycle fraction of each leg's phase at times ``t`` (W,) [s], as
+    the device computes it: ``frac = t / T + (i + 1) / 4`` less its floor (phi = 2 pi frac)."""
+    f32 = np.float32
+    off = (np.arange(N_LEGS, dtype=f32) + f32(1.0)) * f32(0.25)
+    frac = np.asarray(t, dtype=f32)[:, None] / f32(period) + off
+    return frac - np.floor(frac)
+
+
 def wrap_phase(phase: np.ndarray) -> np.ndarray:
     """Phase wrapped to [0, 2 pi)."""
     return np.mod(phase, 2.0 * np.pi)

@@ -18,7 +18,7 @@ feeds the policy (``magwarp.env.ClimbEnv._observe``, docs/observations.md):
    nominal pose (the env's ``sim.settle_steps``); with ``swing_lift`` (the env's
    ``sim.swing_lift``) the clock's swing lift is added to them
    (``magwarp.kernels.reference.gait.swing_lift_targets_ref``), and with
-   ``swing_stride`` its stride (``stride_targets_ref``);
+   ``swing_stride`` its stride (``stride_offset_ref``, ``stride_joint_offsets_ref``);
 4. the EPM rule (:mod:`magwarp.deploy.epm`, ``sim`` or ``hardware``) turns the magnet
    commands and contact probabilities into the commanded magnet state and on/off pulses;
 5. the clock advances by the control period (float32 sum, as the env's episode time).
@@ -42,8 +42,8 @@ from magwarp.deploy.epm import EpmRule
 from magwarp.errors import MagwarpError
 from magwarp.kernels.reference.gait import (
     advance_gait_time_failed,
+    stride_joint_offsets_ref,
     stride_offset_ref,
-    stride_targets_ref,
     swing_lift_targets_ref,
 )
 from magwarp.kernels.reference.observations import (
@@ -283,17 +283,21 @@ class ClimbRuntime:
 
     def observe(self, meas: Measurement, noise: SensorNoise | None = None) -> np.ndarray:
         """Assemble and filter the observation (B, P) float32; advances the histories."""
+        return self._observe(meas, noise, self._stride(meas))
+
+    def _observe(self, meas: Measurement, noise: SensorNoise | None,
+                 stride: tuple[np.ndarray, np.ndarray] | None) -> np.ndarray:  # fmt: skip
         B, layout = self.num_robots, self.info.layout
         q = np.asarray(meas.q, np.float32).reshape(B, 12)
         qd = np.asarray(meas.qd, np.float32).reshape(B, 12)
         foot = np.asarray(meas.foot_pos_b, np.float32).reshape(B, 12)
-        if self.info.stride_relative and self.info.swing_stride > 0.0:
-            # the offsets this step's stride gives (the env's _stride_frame)
-            zero = np.zeros((B, 12), np.float32)
-            q = (q - self._stride(meas, zero)).astype(np.float32)
-            off = np.zeros((B, 4, 3))
-            off[..., :2] = self._stride(meas, None)
-            foot = (foot - off.reshape(B, 12)).astype(np.float32)
+        if self.info.stride_relative and stride is not None:
+            # less the offsets this step's stride gives (the env's _stride_frame)
+            off, dq = stride
+            q = (q - dq).astype(np.float32)
+            off3 = np.zeros((B, 4, 3))
+            off3[..., :2] = off
+            foot = (foot - off3.reshape(B, 12)).astype(np.float32)
         s = self.starting
         self.q_hist[s] = q[s, None, :]
         self.qd_hist[s] = qd[s, None, :]
@@ -320,19 +324,20 @@ class ClimbRuntime:
         self.starting[:] = False
         return self.filt.copy()
 
-    def _stride(self, meas: Measurement, targets: np.ndarray | None) -> np.ndarray:
-        """``targets`` (B, 12) plus the stride of this step, or with ``targets`` None the
-        ankles' (B, 4, 2) offsets (the env's ``sim.swing_stride``)."""
+    def _stride(self, meas: Measurement) -> tuple[np.ndarray, np.ndarray] | None:
+        """This step's stride (the env's ``sim.swing_stride``): the ankles' (B, 4, 2) offsets
+        and the (B, 12) joint offsets that make them; None without the stride."""
         info, geo = self.info, self.info.stride_geometry
+        if info.swing_stride <= 0.0:
+            return None
         clock = self.gait_time if self.failed_foot_swings_next else self.time
-        command = np.asarray(meas.command).reshape(-1, 3)
         settle = (info.settle_steps - 0.5) * self.control_dt
         foot = np.asarray(geo["foot"])
-        if targets is None:
-            return stride_offset_ref(clock, command, self.time, settle, foot, info.swing_stride)
-        return stride_targets_ref(clock, command, self.time, settle, np.asarray(geo["hip"]), foot,
-                                  np.asarray(geo["side"]), tuple(geo["dims"]),
-                                  info.swing_stride, targets)  # fmt: skip
+        off = stride_offset_ref(clock, np.asarray(meas.command).reshape(-1, 3), self.time,
+                                settle, foot, info.swing_stride)  # fmt: skip
+        dq = stride_joint_offsets_ref(off, np.asarray(geo["hip"]), foot,
+                                      np.asarray(geo["side"]), tuple(geo["dims"]))  # fmt: skip
+        return off, dq
 
     def _advance_gait(self, meas: Measurement) -> None:
         """With the gait rule, the previous step's advance of the gait time, from the pads'
@@ -354,7 +359,8 @@ class ClimbRuntime:
         """One control step: observation, policy, joint targets, EPM rule, clock."""
         info = self.info
         self._advance_gait(meas)
-        obs = self.observe(meas, noise)
+        stride = self._stride(meas)
+        obs = self._observe(meas, noise, stride)
         out = self.policy(obs)
         actions = out["actions"]
         clipped = np.clip(actions[:, :12], -info.action_clip, info.action_clip)
@@ -371,8 +377,8 @@ class ClimbRuntime:
             targets = swing_lift_targets_ref(clock, np.asarray(meas.command).reshape(-1, 3),
                                              self.time, settle, info.swing_lift_dq,
                                              info.swing_lift, targets)  # fmt: skip
-        if info.swing_stride > 0.0:
-            targets = self._stride(meas, targets)
+        if stride is not None:
+            targets = (targets + stride[1]).astype(np.float32)
         on, pulses = self.epm.step(actions[:, 12:16], out["contact_prob"])
         self.time = (self.time + np.float32(self.control_dt)).astype(np.float32)
         return StepOutput(targets, on, pulses, actions, out["contact_prob"], out["lin_vel"],

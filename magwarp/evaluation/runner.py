@@ -266,7 +266,8 @@ class GaitController:
         return {}
 
     def act(self, env):
-        self._actions[:, 12:] = 1.0 - self._swing.to(self._actions.dtype)
+        magnets = self._actions[:, 12:]
+        magnets.copy_(self._swing).neg_().add_(1.0)  # 1 - swing, in place
         return self._actions, None
 
 
