@@ -37,6 +37,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
+
 from magwarp.errors import ConfigError, MagwarpError
 
 
@@ -152,7 +154,7 @@ def physics_step_fn(env) -> Callable[[], None]:
             solver.step(a, b, control, None, dt)
             a, b = b, a
 
-    if not env.cfg.sim.graph:
+    if not env._capture:
         return body
     with wp.ScopedDevice(env.device), wp.ScopedCapture() as capture:
         body()
@@ -166,6 +168,11 @@ def physics_step_fn(env) -> Callable[[], None]:
 
 def _solver_iterations(env) -> tuple[float, float]:
     """Mean and max over worlds of MuJoCo's iteration count at the last substep (host read)."""
+    if env.backend == "mujoco_c":
+        # MuJoCo C solves each constraint island on its own: a world's count is its largest
+        n = np.array([d.solver_niter[: max(d.nisland, 1)].max() for d in env.solver.mj_datas],
+                     dtype=np.float64)  # fmt: skip
+        return float(n.mean()), float(n.max())
     niter = getattr(getattr(env.solver, "mjw_data", None), "solver_niter", None)
     if niter is None:
         return float("nan"), float("nan")

@@ -55,7 +55,16 @@ class SimConfig:
     cone: str | None = None
     """Friction cone, pyramidal or elliptic (None: assets/robot.toml [sim])."""
     graph: bool = True
-    """Capture the decimated step as one Warp graph (CUDA graph; a Warp CPU graph on CPU)."""
+    """Capture the decimated step as one Warp graph (CUDA graph; a Warp CPU graph on CPU).
+    The ``mujoco_c`` backend steps eagerly whatever this says."""
+    backend: str = "auto"
+    """Physics backend. ``mujoco_warp``: Newton's SolverMuJoCo on MuJoCo Warp, for CUDA or
+    the CPU. ``mujoco_c``: the CPU only, MuJoCo's C implementation with one model and data
+    per world behind Newton's model and state (magwarp.native_solver), the same physics
+    (tests/test_native_solver.py) many times faster on a CPU (docs/performance.md).
+    ``auto``: ``mujoco_c`` on the CPU, ``mujoco_warp`` on CUDA."""
+    backend_threads: int = 1
+    """``mujoco_c``: threads that step the worlds (MuJoCo releases the GIL in mj_step)."""
     gravity_feedforward: bool = False
     """Static gravity compensation: stance legs (magnet commanded ON and attached) get the
     joint torques -J^T f of the foot forces f that hold the robot's weight in static

@@ -48,7 +48,7 @@ from magwarp.kernels.reference.observations import observation_layout
 from magwarp.kernels.reference.randomization import DOMAIN_UNIFORMS, RandomizationRanges
 from magwarp.kernels.reference.rewards import REWARD_TERMS
 from magwarp.kernels.reference.termination import CAUSE_NON_FINITE, TerminationParams
-from magwarp.robot import RobotLayout, build_scene, load_params, make_solver
+from magwarp.robot import RobotLayout, build_scene, load_params, make_native_solver, make_solver
 
 NUM_ACTIONS = 16
 ESTIMATOR_TARGETS = ("base_lin_vel", 3), ("foot_height", 4), ("contact", 4)
@@ -62,6 +62,21 @@ _LAWS = {"reluctance": ref_adh.LAW_RELUCTANCE, "exponential": ref_adh.LAW_EXPONE
 _MODES = {"realistic": ref_adh.MODE_REALISTIC, "ideal": ref_adh.MODE_IDEAL}
 _ALIGN = {"continuous": ref_adh.ALIGN_CONTINUOUS, "binary": ref_adh.ALIGN_BINARY}
 _RULES = {"sim": ref_adh.RULE_SIM, "hardware": ref_adh.RULE_HARDWARE}
+
+
+BACKENDS = ("mujoco_warp", "mujoco_c", "auto")
+
+
+def resolve_backend(name: str, device: str) -> str:
+    """``sim.backend`` for ``device``: ``auto`` is MuJoCo C on the CPU, MuJoCo Warp on CUDA."""
+    if name not in BACKENDS:
+        raise ConfigError(f"sim.backend must be one of {', '.join(BACKENDS)}, got {name!r}")
+    on_cpu = str(device).startswith("cpu")
+    if name == "auto":
+        return "mujoco_c" if on_cpu else "mujoco_warp"
+    if name == "mujoco_c" and not on_cpu:
+        raise ConfigError(f"sim.backend mujoco_c runs on the CPU only, not on {device}")
+    return name
 
 
 def _choice(table: dict[str, int], value: str, key: str) -> int:
@@ -226,6 +241,9 @@ class ClimbEnv:
         self._validate(cfg)
         self.cfg = cfg
         self.device = resolve_device(cfg.device)
+        self.backend = resolve_backend(cfg.sim.backend, self.device)
+        # a Python loop over the worlds' MuJoCo data cannot sit in a Warp graph
+        self._capture = cfg.sim.graph and self.backend == "mujoco_warp"
         self.num_worlds = W = cfg.num_worlds
         sim = cfg.sim
         self.physics_dt = sim.physics_dt
@@ -293,6 +311,8 @@ class ClimbEnv:
             raise ConfigError(f"num_worlds must be >= 1, got {cfg.num_worlds}")
         if not 0.0 < cfg.sim.physics_dt <= 0.0025 + 1e-12:
             raise ConfigError("sim.physics_dt must be in (0, 2.5 ms]")
+        if cfg.sim.backend_threads < 1:
+            raise ConfigError(f"sim.backend_threads must be >= 1, got {cfg.sim.backend_threads}")
         if cfg.sim.graph and cfg.sim.decimation % 2:
             # the two Newton states swap every physics step: a captured graph must end on
             # the buffers it started from
@@ -318,9 +338,7 @@ class ClimbEnv:
         scene = build_scene(self.num_worlds, rp)
         self.model = scene.finalize(device=self.device)
         self.rl = rl = RobotLayout.from_model(self.model, self.num_worlds, rp)
-        self.solver = make_solver(
-            self.model,
-            rp,
+        options = dict(
             **{k: v for k, v in (("njmax", sim.njmax), ("nconmax", sim.nconmax),
                                  ("cone", sim.cone)) if v is not None},
             impratio=sim.impratio,
@@ -329,6 +347,11 @@ class ClimbEnv:
             tolerance=sim.solver_tolerance,
             ls_tolerance=sim.solver_ls_tolerance,
         )  # fmt: skip
+        if self.backend == "mujoco_c":
+            self.solver = make_native_solver(self.model, rp, threads=sim.backend_threads,
+                                             **options)  # fmt: skip
+        else:
+            self.solver = make_solver(self.model, rp, **options)
         self.state_0 = self.model.state()
         self.state_1 = self.model.state()
         self.control = self.model.control()
@@ -567,7 +590,7 @@ class ClimbEnv:
                 self.feedforward.copy_(feedforward)
         with wp.ScopedDevice(self.device):
             key = (use_geometric, use_ff)
-            if self.cfg.sim.graph:
+            if self._capture:
                 graph = self._graphs.get(key)
                 if graph is None:
                     with wp.ScopedCapture() as capture:

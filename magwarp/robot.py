@@ -686,6 +686,19 @@ def make_solver(model: newton.Model, params: RobotParams | None = None, **kwargs
     return newton.solvers.SolverMuJoCo(model, **opts)
 
 
+def make_native_solver(
+    model: newton.Model, params: RobotParams | None = None, *, threads: int = 1, **kwargs: Any
+):
+    """:func:`make_solver`'s settings on MuJoCo C, one model copy per world (CPU only;
+    :class:`magwarp.native_solver.NativeMuJoCoSolver`)."""
+    from magwarp.native_solver import NativeMuJoCoSolver
+
+    p = params if params is not None else load_params()
+    opts: dict[str, Any] = {"integrator": p.sim.integrator, "cone": p.sim.cone}
+    opts.update(kwargs)
+    return NativeMuJoCoSolver(model, threads=threads, **opts)
+
+
 @dataclass(frozen=True)
 class RobotLayout:
     """Per-world indices of one robot per world in a finalized Newton model.

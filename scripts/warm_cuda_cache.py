@@ -32,11 +32,14 @@ def load_modules(src: Path, worlds: int, overrides: tuple[str, ...], work: Path)
     from magwarp.train import TrainOptions, train
 
     start = int(load_checkpoint(src)["iteration"])
+    # the GPU's backend: on the CPU, "auto" would step MuJoCo C and load no solver kernel
+    overrides = (*overrides, "env.sim.backend=mujoco_warp")
     opts = TrainOptions(resume=src, device="cpu", worlds=worlds, iterations=start + 1,
                         checkpoint_every=0, overrides=overrides, out=work / "run")  # fmt: skip
     train(opts, note=lambda msg: None)
     evaluate(EvalOptions(episodes=2, worlds=2, horizon_s=0.2, p_attach=(0.85,), device="cpu",
-                         policy=str(src)), note=lambda msg: None)  # fmt: skip
+                         policy=str(src), overrides=("sim.backend=mujoco_warp",)),
+             note=lambda msg: None)  # fmt: skip
 
 
 def compile_for_cuda(modules, archs: tuple[int, ...], module_dir: Path | None = None) -> None:

@@ -38,12 +38,13 @@ def _rows(path: Path) -> list[dict[str, str]]:
 # ---------------------------------------------------------------------- NaN worlds
 
 
-def _env(worlds: int = 4):
-    from magwarp.config import CommandSettings, EnvConfig
+def _env(worlds: int = 4, backend: str = "auto"):
+    from magwarp.config import CommandSettings, EnvConfig, SimConfig
     from magwarp.env import ClimbEnv
 
     return ClimbEnv(EnvConfig(num_worlds=worlds, theta_deg=90.0, p_attach=1.0, seed=3,
-                              commands=CommandSettings(standing_fraction=1.0)))  # fmt: skip
+                              commands=CommandSettings(standing_fraction=1.0),
+                              sim=SimConfig(backend=backend)))  # fmt: skip
 
 
 def inject_nan(env, worlds_qd=(1,), worlds_q=(2,)) -> None:
@@ -65,10 +66,10 @@ def _hold(env) -> torch.Tensor:
     return a
 
 
-@pytest.fixture(scope="module")
-def nan_rollout():
+@pytest.fixture(scope="module", params=["mujoco_c", "mujoco_warp"])
+def nan_rollout(request):
     """Two identical envs; NaN goes into worlds 1 (qd) and 2 (q) of one after 5 steps."""
-    clean, hit = _env(), _env()
+    clean, hit = _env(backend=request.param), _env(backend=request.param)
     a = _hold(clean)
     for _ in range(5):
         clean.step(a)
