@@ -25,6 +25,7 @@ The conversions are ``SolverMuJoCo``'s private methods, pinned by ``newton==1.8.
 from __future__ import annotations
 
 import copy
+import logging
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
@@ -51,6 +52,13 @@ _PER_WORLD_FIELDS = (
 )
 
 
+
+
+_log = logging.getLogger(__name__)
+
+
+def _log_mujoco_warning(message: str) -> None:
+    _log.info("MuJoCo: %s", message)
 
 
 class _BatchData:
@@ -94,6 +102,10 @@ class NativeMuJoCoSolver:
         solver_kwargs.pop("nconmax", None)  # MuJoCo C sizes its contact arrays itself
         solver_kwargs.pop("njmax", None)
         self._mujoco = mujoco
+        if mujoco.get_mju_user_warning() is None:
+            # MuJoCo prints its warnings and appends them to MUJOCO_LOG.TXT in the working
+            # directory; an unstable world is reported to the env as NaN (step) instead
+            mujoco.set_mju_user_warning(_log_mujoco_warning)
         self.model = model
         self.inner = newton.solvers.SolverMuJoCo(
             model, use_mujoco_cpu=True, separate_worlds=True, **solver_kwargs
