@@ -43,12 +43,15 @@ def test_card_name_cpu_reads_the_model():
     assert name and "logical CPUs" in name
 
 
-def test_physics_graph_advances_the_state_without_swapping_the_env():
-    from magwarp.config import CommandSettings, EnvConfig
+@pytest.mark.parametrize("backend", ["mujoco_warp", "mujoco_c"])
+def test_physics_graph_advances_the_state_without_swapping_the_env(backend):
+    from magwarp.config import CommandSettings, EnvConfig, SimConfig
     from magwarp.env import ClimbEnv
 
     env = ClimbEnv(EnvConfig(num_worlds=2, theta_deg=0.0, p_attach=1.0,
-                             commands=CommandSettings(standing_fraction=1.0)))  # fmt: skip
+                             commands=CommandSettings(standing_fraction=1.0),
+                             sim=SimConfig(backend=backend)))  # fmt: skip
+    assert env._capture == (backend == "mujoco_warp")  # MuJoCo C steps eagerly
     s0, s1 = env.state_0, env.state_1
     step = physics_step_fn(env)
     before = s0.joint_q.numpy().copy()
