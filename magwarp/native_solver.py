@@ -29,6 +29,7 @@ import logging
 from concurrent.futures import ThreadPoolExecutor
 from typing import Any
 
+import mujoco
 import numpy as np
 import warp as wp
 
@@ -50,9 +51,12 @@ _PER_WORLD_FIELDS = (
     "body_ipos",
     "body_iquat",
 )
-
-
-
+# MuJoCo's warnings for a state it finds unstable (it then resets the data to qpos0)
+_INSTABILITY_WARNINGS = (
+    int(mujoco.mjtWarning.mjWARN_BADQPOS),
+    int(mujoco.mjtWarning.mjWARN_BADQVEL),
+    int(mujoco.mjtWarning.mjWARN_BADQACC),
+)
 
 _log = logging.getLogger(__name__)
 
@@ -94,14 +98,12 @@ class NativeMuJoCoSolver:
     """
 
     def __init__(self, model: Any, *, threads: int = 1, **solver_kwargs: Any) -> None:
-        import mujoco
         import newton
 
         if not str(model.device).startswith("cpu"):
             raise ValueError("the native MuJoCo backend runs on the CPU only")
         solver_kwargs.pop("nconmax", None)  # MuJoCo C sizes its contact arrays itself
         solver_kwargs.pop("njmax", None)
-        self._mujoco = mujoco
         if mujoco.get_mju_user_warning() is None:
             # MuJoCo prints its warnings and appends them to MUJOCO_LOG.TXT in the working
             # directory; an unstable world is reported to the env as NaN (step) instead
@@ -188,7 +190,7 @@ class NativeMuJoCoSolver:
         self.inner._update_newton_state(self.model, state_out, b, state_in)
 
     def _step_worlds(self, worlds: np.ndarray, finite: np.ndarray) -> None:
-        b, mj_step = self.batch, self._mujoco.mj_step
+        b, mj_step = self.batch, mujoco.mj_step
         for w in worlds:
             if not finite[w]:
                 b.qpos_np[w] = np.nan
@@ -210,8 +212,4 @@ class NativeMuJoCoSolver:
 
 def _instability_warnings(d: Any) -> int:
     """How often MuJoCo found bad positions, velocities or accelerations in ``d``."""
-    import mujoco
-
-    w = mujoco.mjtWarning
-    return sum(int(d.warning[k].number)
-               for k in (w.mjWARN_BADQPOS, w.mjWARN_BADQVEL, w.mjWARN_BADQACC))  # fmt: skip
+    return sum(int(d.warning[k].number) for k in _INSTABILITY_WARNINGS)

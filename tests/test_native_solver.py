@@ -64,6 +64,26 @@ def test_native_steps_match_mujoco_warp_with_per_world_gains_and_gravity():
     np.testing.assert_allclose(native_trace, warp_trace, atol=5e-4)
 
 
+def test_a_world_mujoco_finds_unstable_comes_back_nan_and_the_others_step_on():
+    """MuJoCo C resets a world whose velocity blows up to ``qpos0`` and warns; the solver
+    hands it back NaN (what MuJoCo Warp gives), so that the env ends it."""
+    import newton
+
+    params = load_params()
+    model = build_scene(3, params).finalize(device="cpu")
+    solver = make_native_solver(model, params)
+    s0, s1, control = model.state(), model.state(), model.control()
+    qd = s0.joint_qd.numpy()
+    qd[30 + 8] = 1e12  # world 1, a hinge
+    s0.joint_qd.assign(qd)
+    newton.eval_fk(model, s0.joint_q, s0.joint_qd, s0)
+    control.joint_target_q.assign(model.joint_target_q)
+    solver.step(s0, s1, control, None, DT)
+    q = s1.joint_q.numpy().reshape(3, 35)
+    assert np.isnan(q[1]).any()
+    assert np.isfinite(q[[0, 2]]).all()
+
+
 def test_threads_step_the_same_worlds():
     np.testing.assert_array_equal(_drop(True, 50, threads=2), _drop(True, 50, threads=1))
 
