@@ -244,6 +244,10 @@ class ClimbEnv:
         self.backend = resolve_backend(cfg.sim.backend, self.device)
         # a Python loop over the worlds' MuJoCo data cannot sit in a Warp graph
         self._capture = cfg.sim.graph and self.backend == "mujoco_warp"
+        if self._capture and cfg.sim.decimation % 2:
+            # the two Newton states swap every physics step: a captured graph must end on
+            # the buffers it started from
+            raise ConfigError("sim.decimation must be even when sim.graph is on")
         self.num_worlds = W = cfg.num_worlds
         sim = cfg.sim
         self.physics_dt = sim.physics_dt
@@ -313,10 +317,6 @@ class ClimbEnv:
             raise ConfigError("sim.physics_dt must be in (0, 2.5 ms]")
         if cfg.sim.backend_threads < 1:
             raise ConfigError(f"sim.backend_threads must be >= 1, got {cfg.sim.backend_threads}")
-        if cfg.sim.graph and cfg.sim.decimation % 2:
-            # the two Newton states swap every physics step: a captured graph must end on
-            # the buffers it started from
-            raise ConfigError("sim.decimation must be even when sim.graph is on")
         if cfg.sim.decimation < 1:
             raise ConfigError("sim.decimation must be >= 1")
         if cfg.p_attach is not None and not 0.0 <= cfg.p_attach <= 1.0:

@@ -151,12 +151,14 @@ class NativeMuJoCoSolver:
     ) -> None:
         """Clear the masked worlds' (all when ``None``) warm start, activations and applied
         forces, and copy ``state``'s joint coordinates into them."""
-        b = self.batch
-        self.inner._update_mjc_data(b, self.model, state, world_mask=world_mask)
         if world_mask is None:
-            worlds = range(self.worlds)
+            worlds = np.arange(self.worlds)
         else:
             worlds = np.flatnonzero(world_mask.numpy()[: self.worlds])
+        if worlds.size == 0:  # the env calls this every step, mostly with no world to reset
+            return
+        b = self.batch
+        self.inner._update_mjc_data(b, self.model, state, world_mask=world_mask)
         for w in worlds:
             d = self.mj_datas[int(w)]
             d.qpos[:] = b.qpos_np[w]

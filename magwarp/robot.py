@@ -675,6 +675,11 @@ def make_solver(model: newton.Model, params: RobotParams | None = None, **kwargs
     """SolverMuJoCo with the settings of ``[sim]`` (keyword arguments override them)."""
     import newton
 
+    return newton.solvers.SolverMuJoCo(model, **_solver_options(params, kwargs))
+
+
+def _solver_options(params: RobotParams | None, overrides: dict[str, Any]) -> dict[str, Any]:
+    """``[sim]``'s SolverMuJoCo settings, ``overrides`` on top."""
     p = params if params is not None else load_params()
     opts: dict[str, Any] = {
         "integrator": p.sim.integrator,
@@ -682,8 +687,8 @@ def make_solver(model: newton.Model, params: RobotParams | None = None, **kwargs
         "njmax": p.sim.njmax,
         "nconmax": p.sim.nconmax,
     }
-    opts.update(kwargs)
-    return newton.solvers.SolverMuJoCo(model, **opts)
+    opts.update(overrides)
+    return opts
 
 
 def make_native_solver(
@@ -693,10 +698,7 @@ def make_native_solver(
     :class:`magwarp.native_solver.NativeMuJoCoSolver`)."""
     from magwarp.native_solver import NativeMuJoCoSolver
 
-    p = params if params is not None else load_params()
-    opts: dict[str, Any] = {"integrator": p.sim.integrator, "cone": p.sim.cone}
-    opts.update(kwargs)
-    return NativeMuJoCoSolver(model, threads=threads, **opts)
+    return NativeMuJoCoSolver(model, threads=threads, **_solver_options(params, kwargs))
 
 
 @dataclass(frozen=True)
