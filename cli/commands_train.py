@@ -19,7 +19,7 @@ def train(
         str | None,
         typer.Option(
             metavar="NAME",
-            help="paper, gpu or smoke (default: paper; with --resume: the checkpoint's).",
+            help="paper, gpu, cpu or smoke (default: paper; with --resume: the checkpoint's).",
         ),
     ] = None,
     device: Annotated[str | None, typer.Option(help="cpu or cuda (default: the preset's).")] = None,

@@ -248,6 +248,28 @@ def _gpu() -> TrainConfig:
     )
 
 
+# Sized for the 2-core CPU on MuJoCo C (docs/training.md, "A CPU preset"): 256 worlds x 24
+# steps = 6144 samples per iteration, ~20 s per iteration; the gpu preset's shape at about
+# half its breakpoints, 400 iterations (~2.3 h on one core)
+CPU_WORLDS = 256
+CPU_FLAT_END = 60
+CPU_THETA_RAMP = 180
+CPU_P_RAMP = 80
+CPU_HOLD = 80
+
+
+def _cpu() -> TrainConfig:
+    """The gpu preset's shape for the CPU: 256 worlds, flat 60, theta ramp 180, p ramp 80,
+    hold 80 (400 it)."""
+    cur = scaled_curriculum(CPU_FLAT_END, CPU_THETA_RAMP, CPU_P_RAMP)
+    total = cur.p_start + cur.p_ramp + CPU_HOLD
+    return TrainConfig(
+        env=EnvConfig(num_worlds=CPU_WORLDS, device="cpu", curriculum=cur, sim=_train_sim()),
+        ppo=PPOSettings(num_steps_per_env=24, magnet_max_std=MAGNET_MAX_STD),
+        run=RunSettings(iterations=total, checkpoint_every=20),
+    )
+
+
 def _smoke() -> TrainConfig:
     """CPU smoke run: 4 worlds, 8 steps per rollout, 3 iterations touching phases 1 and 2."""
     cur = dataclasses.replace(scaled_curriculum(1, 4, 4), smooth_start=1)
@@ -260,7 +282,9 @@ def _smoke() -> TrainConfig:
     )
 
 
-PRESETS: dict[str, Callable[[], TrainConfig]] = {"paper": _paper, "gpu": _gpu, "smoke": _smoke}
+PRESETS: dict[str, Callable[[], TrainConfig]] = {
+    "paper": _paper, "gpu": _gpu, "cpu": _cpu, "smoke": _smoke,
+}
 DEFAULT_PRESET = "paper"
 
 

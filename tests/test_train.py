@@ -251,6 +251,18 @@ def test_presets_breakpoints():
     assert k_gpu == pytest.approx(k_paper, rel=1e-9)
     assert k_paper == pytest.approx(0.0067337, rel=1e-4)
     assert g.smooth_start == round(1000 * g.flat_end / 1200)
+    # the cpu preset: the gpu preset's settings at a CPU's size, the same kappa at its ramp's end
+    cpu = preset_config("cpu")
+    c = cpu.env.curriculum
+    assert cpu.env.device == "cpu" and cpu.env.num_worlds == 256
+    assert c.p_start == c.flat_end + c.theta_ramp and c.p_start + c.p_ramp < cpu.run.iterations
+    assert c.flat_end < g.flat_end and c.theta_ramp < g.theta_ramp and c.p_ramp < g.p_ramp
+    sc = CurriculumSchedule(kappa_base=c.kappa_base, kappa_start=c.flat_end)
+    assert kappa_schedule(c.flat_end + c.theta_ramp, sc) == pytest.approx(k_paper, rel=1e-9)
+    assert cpu.ppo == gpu.ppo
+    assert dataclasses.replace(cpu.run, iterations=gpu.run.iterations,
+                               checkpoint_every=gpu.run.checkpoint_every) == gpu.run  # fmt: skip
+    assert dataclasses.replace(cpu.env, device="cuda", num_worlds=2048, curriculum=g) == gpu.env
     s = preset_config("smoke")
     sched = CurriculumSchedule(flat_end=s.env.curriculum.flat_end,
                                p_start=s.env.curriculum.p_start)  # fmt: skip
@@ -367,7 +379,7 @@ def test_config_doc_is_current():
     for key in ("env.sim.physics_dt", "ppo.learning_rate", "run.checkpoint_every",
                 "env.curriculum.flat_end"):  # fmt: skip
         assert f"`{key}`" in text
-    assert set(PRESETS) == {"paper", "gpu", "smoke"}
+    assert set(PRESETS) == {"paper", "gpu", "cpu", "smoke"}
     assert TrainConfig() == TrainConfig()
 
 
