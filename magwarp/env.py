@@ -15,6 +15,7 @@ written at resets, outside the graph, followed by ``notify_model_changed``.
 from __future__ import annotations
 
 import dataclasses
+import logging
 import math
 
 import newton
@@ -65,6 +66,13 @@ _RULES = {"sim": ref_adh.RULE_SIM, "hardware": ref_adh.RULE_HARDWARE}
 
 
 BACKENDS = ("mujoco_warp", "mujoco_c", "auto")
+
+
+_log = logging.getLogger(__name__)
+
+# MuJoCo C's solver cap below which the gait prior slides off the wall (docs/env.md): the
+# training presets' 15 is a MuJoCo Warp setting, where the float32 solve converges first
+_C_MIN_SOLVER_ITERATIONS = 100
 
 
 def resolve_backend(name: str, device: str) -> str:
@@ -242,6 +250,12 @@ class ClimbEnv:
         self.cfg = cfg
         self.device = resolve_device(cfg.device)
         self.backend = resolve_backend(cfg.sim.backend, self.device)
+        if self.backend == "mujoco_c" and cfg.sim.solver_iterations < _C_MIN_SOLVER_ITERATIONS:
+            _log.warning(
+                "sim.solver_iterations=%d on MuJoCo C: below %d the float64 solve stops short "
+                "at magnet touchdowns and a walk slides off the wall (docs/env.md, "
+                "\"Physics backends\")", cfg.sim.solver_iterations, _C_MIN_SOLVER_ITERATIONS,
+            )  # fmt: skip
         # a Python loop over the worlds' MuJoCo data cannot sit in a Warp graph
         self._capture = cfg.sim.graph and self.backend == "mujoco_warp"
         if self._capture and cfg.sim.decimation % 2:

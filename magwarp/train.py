@@ -248,9 +248,12 @@ def _gpu() -> TrainConfig:
     )
 
 
-# Sized for the 2-core CPU on MuJoCo C (docs/training.md, "A CPU preset"): 256 worlds x 24
-# steps = 6144 samples per iteration, ~20 s per iteration; the gpu preset's shape at about
-# half its breakpoints, 400 iterations (~2.3 h on one core)
+# Sized for the 2-core CPU on MuJoCo C (docs/training.md, "Presets"): 256 worlds x 24 steps
+# = 6144 samples per iteration, ~6 s on the floor and ~20 s on the wall on one core; the
+# gpu preset's shape at about half its breakpoints, 400 iterations. MuJoCo C keeps the
+# library's solver cap of 100: at 15 its float64 solve stops short at magnet touchdowns
+# and the gait prior slides off the wall (22 of 32 worlds in 4 s against 2 at 100, where
+# MuJoCo Warp's float32 solve converges first and shows no difference; docs/env.md)
 CPU_WORLDS = 256
 CPU_FLAT_END = 60
 CPU_THETA_RAMP = 180
@@ -264,7 +267,7 @@ def _cpu() -> TrainConfig:
     cur = scaled_curriculum(CPU_FLAT_END, CPU_THETA_RAMP, CPU_P_RAMP)
     total = cur.p_start + cur.p_ramp + CPU_HOLD
     return TrainConfig(
-        env=EnvConfig(num_worlds=CPU_WORLDS, device="cpu", curriculum=cur, sim=_train_sim()),
+        env=EnvConfig(num_worlds=CPU_WORLDS, device="cpu", curriculum=cur),
         ppo=PPOSettings(num_steps_per_env=24, magnet_max_std=MAGNET_MAX_STD),
         run=RunSettings(iterations=total, checkpoint_every=20),
     )

@@ -336,3 +336,16 @@ def test_evaluation_uses_the_papers_stuck_rule_whatever_trained():
     assert eval_env_config(trained, asked, False, 90.0, 1.0).termination.min_release_time == 0.2
     with pytest.raises(ConfigError, match="min_release_time"):
         TerminationSettings(min_release_time=-0.1)
+
+
+def test_evaluation_solves_to_the_librarys_cap_whatever_trained():
+    import dataclasses
+
+    from magwarp.config import EnvConfig, SimConfig
+    from magwarp.evaluation.runner import EvalOptions, eval_env_config
+
+    trained = dataclasses.replace(EnvConfig(), sim=SimConfig(solver_iterations=15))
+    cfg = eval_env_config(trained, EvalOptions(episodes=2), False, 90.0, 1.0)
+    assert cfg.sim.solver_iterations == SimConfig().solver_iterations == 100
+    asked = EvalOptions(episodes=2, overrides=("sim.solver_iterations=30",))
+    assert eval_env_config(trained, asked, False, 90.0, 1.0).sim.solver_iterations == 30

@@ -162,3 +162,15 @@ def test_backend_choice_and_errors():
         resolve_backend("mujoco_c", "cuda:0")
     with pytest.raises(ConfigError, match="backend_threads"):
         _env("mujoco_c", backend_threads=0)
+
+
+def test_a_low_solver_cap_on_mujoco_c_is_warned_about(caplog):
+    def build(iterations: int) -> list[str]:
+        caplog.clear()
+        cfg = EnvConfig(num_worlds=1, device="cpu", sim=SimConfig(solver_iterations=iterations))
+        with caplog.at_level("WARNING", logger="magwarp.env"):
+            ClimbEnv(cfg)
+        return [r.getMessage() for r in caplog.records if r.name == "magwarp.env"]
+
+    assert any("sim.solver_iterations=15 on MuJoCo C" in m for m in build(15))
+    assert build(100) == []

@@ -262,7 +262,9 @@ def test_presets_breakpoints():
     assert cpu.ppo == gpu.ppo
     assert dataclasses.replace(cpu.run, iterations=gpu.run.iterations,
                                checkpoint_every=gpu.run.checkpoint_every) == gpu.run  # fmt: skip
-    assert dataclasses.replace(cpu.env, device="cuda", num_worlds=2048, curriculum=g) == gpu.env
+    assert cpu.env.sim == SimConfig()  # MuJoCo C keeps the library's solver cap
+    assert dataclasses.replace(cpu.env, device="cuda", num_worlds=2048, curriculum=g,
+                               sim=gpu.env.sim) == gpu.env  # fmt: skip
     s = preset_config("smoke")
     sched = CurriculumSchedule(flat_end=s.env.curriculum.flat_end,
                                p_start=s.env.curriculum.p_start)  # fmt: skip

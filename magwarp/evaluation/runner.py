@@ -25,7 +25,9 @@ clock and adhesion outputs are not refreshed by the reset and are still the step
 Evaluation conditions are the same for every controller: the adhesion section is the
 default realistic model (``adhesion.mode = "realistic"``, whatever a policy was trained
 with) with ``--patches``, and the termination section is the paper's stuck rule (a
-training run's ``env.termination.min_release_time`` is not carried over); only p_attach,
+training run's ``env.termination.min_release_time`` is not carried over), and the solver
+runs to the library's iteration cap (a training preset's ``sim.solver_iterations = 15`` is
+a MuJoCo Warp speed setting, under which MuJoCo C lets a walk slide: docs/env.md); only p_attach,
 theta and the patches change, and ``--set`` may change other keys (not the ones the
 options pin).
 """
@@ -46,6 +48,7 @@ from magwarp.config import (
     AdhesionSettings,
     EnvConfig,
     ExplorationSettings,
+    SimConfig,
     TerminationSettings,
     apply_overrides,
     patch_rects,
@@ -470,7 +473,11 @@ def eval_env_config(
         seed=int(opts.seed),
         theta_deg=float(theta_deg),
         p_attach=float(p_attach),
-        sim=dataclasses.replace(base.sim, episode_length_s=float(opts.horizon_s)),
+        sim=dataclasses.replace(
+            base.sim,
+            episode_length_s=float(opts.horizon_s),
+            solver_iterations=SimConfig().solver_iterations,  # whatever trained
+        ),
         adhesion=dataclasses.replace(AdhesionSettings(), patches=opts.patches),
         commands=dataclasses.replace(base.commands, standing_fraction=1.0 if standing else 0.0),
         termination=TerminationSettings(),  # the paper's stuck rule, whatever trained
