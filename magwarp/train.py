@@ -249,7 +249,7 @@ def _gpu() -> TrainConfig:
 
 
 # Sized for the 2-core CPU on MuJoCo C (docs/training.md, "Presets"): 256 worlds x 24 steps
-# = 6144 samples per iteration, ~6 s on the floor and ~20 s on the wall on one core; the
+# = 6144 samples per iteration, ~11 s on the floor and ~20 s on the wall on one core; the
 # gpu preset's shape at about half its breakpoints, 400 iterations. MuJoCo C keeps the
 # library's solver cap of 100: at 15 its float64 solve stops short at magnet touchdowns
 # and the gait prior slides off the wall (22 of 32 worlds in 4 s against 2 at 100, where
