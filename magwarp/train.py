@@ -252,8 +252,8 @@ def _gpu() -> TrainConfig:
 # = 6144 samples per iteration, ~11 s on the floor and ~20 s on the wall on one core; the
 # gpu preset's shape at about half its breakpoints, 400 iterations. MuJoCo C keeps the
 # library's solver cap of 100: at 15 its float64 solve stops short at magnet touchdowns
-# and the gait prior slides off the wall (22 of 32 worlds in 4 s against 2 at 100, where
-# MuJoCo Warp's float32 solve converges first and shows no difference; docs/env.md)
+# and the gait prior slides off the wall (87.5 % early termination against 3.1 % at 100;
+# MuJoCo Warp's float32 solve converges first and is unaffected; docs/env.md)
 CPU_WORLDS = 256
 CPU_FLAT_END = 60
 CPU_THETA_RAMP = 180
