@@ -23,7 +23,7 @@ import numpy as np
 import torch
 import warp as wp
 
-from magwarp.config import EnvConfig, patch_rects
+from magwarp.config import EnvConfig, SimConfig, patch_rects
 from magwarp.control.kinematics import LegKinematics, quat_to_matrix
 from magwarp.errors import ConfigError, DeviceError
 from magwarp.kernels import adhesion as kadh
@@ -71,8 +71,9 @@ BACKENDS = ("mujoco_warp", "mujoco_c", "auto")
 _log = logging.getLogger(__name__)
 
 # MuJoCo C's solver cap below which the gait prior slides off the wall (docs/env.md): the
-# training presets' 15 is a MuJoCo Warp setting, where the float32 solve converges first
-_C_MIN_SOLVER_ITERATIONS = 100
+# library's; the training presets' 15 is a MuJoCo Warp setting, where the float32 solve
+# converges first
+_C_MIN_SOLVER_ITERATIONS = SimConfig.solver_iterations
 
 
 def resolve_backend(name: str, device: str) -> str:

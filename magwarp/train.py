@@ -264,13 +264,13 @@ CPU_HOLD = 80
 def _cpu() -> TrainConfig:
     """The gpu preset's shape for the CPU: 256 worlds, flat 60, theta ramp 180, p ramp 80,
     hold 80 (400 it)."""
+    gpu = _gpu()
     cur = scaled_curriculum(CPU_FLAT_END, CPU_THETA_RAMP, CPU_P_RAMP)
+    env = dataclasses.replace(gpu.env, num_worlds=CPU_WORLDS, device="cpu", curriculum=cur,
+                              sim=SimConfig())  # fmt: skip
     total = cur.p_start + cur.p_ramp + CPU_HOLD
-    return TrainConfig(
-        env=EnvConfig(num_worlds=CPU_WORLDS, device="cpu", curriculum=cur),
-        ppo=PPOSettings(num_steps_per_env=24, magnet_max_std=MAGNET_MAX_STD),
-        run=RunSettings(iterations=total, checkpoint_every=20),
-    )
+    run = dataclasses.replace(gpu.run, iterations=total, checkpoint_every=20)
+    return dataclasses.replace(gpu, env=env, run=run)
 
 
 def _smoke() -> TrainConfig:
