@@ -106,6 +106,14 @@ def evaluate(
             "commands drawn); the last two are diagnostics.",
         ),
     ] = "mean",
+    joint_noise: Annotated[
+        float,
+        typer.Option(
+            metavar="STD",
+            help="Std of white noise added to the controller's joint actions each step "
+            "(action units, seeded by --seed; a diagnostic of noise tolerance). 0: none.",
+        ),
+    ] = 0.0,
 ) -> None:
     """Evaluate a controller: velocity RMSE, early termination, walking time, retention and
     recovery rate (dT = 1.2, 2.4, 3.6 s) over N episodes, with the realistic adhesion model.
@@ -123,7 +131,7 @@ def evaluate(
         overrides=tuple(set_ or ()), label=label, controller=controller, policy=policy,
         trace=None if trace is None else str(trace),
         record=None if record is None else str(record), magnets=magnets,
-        actions=actions,
+        actions=actions, joint_noise=joint_noise,
     )  # fmt: skip
     err = Console(stderr=True, highlight=False)
     doc = evaluate(opts, note=lambda msg: err.print(f"magwarp: {msg}", soft_wrap=True))

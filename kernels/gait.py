@@ -6,8 +6,12 @@ window's start and at an episode's first step, for a foot whose last draw failed
 has not lifted off since (it gives no force until it steps again, DESIGN.md section 3). If
 one is found and it is not the foot whose window is opening, the gait time jumps forward
 by whole quarter-cycles to that foot's window, so the robot replaces the failed foot before
-it lifts a held one. Without ``failed_first`` the gait time is the episode time, bit for
-bit (the same float32 additions), so the clock is the paper's phi_i = 2 pi t / T + ...
+it lifts a held one. With ``wait_touchdown`` (``env.sim.swing_waits_for_touchdown``) a step
+that would open a leg's swing window while another foot is still in the air (lifted off
+and not yet touched down) leaves the gait time where it was, so the clock holds at the end
+of the current window until that foot lands. Without either rule the gait time is the
+episode time, bit for bit (the same float32 additions), so the clock is the paper's
+phi_i = 2 pi t / T + ...
 
 Twin: ``magwarp.kernels.reference.gait.advance_gait_time_ref``.
 """
@@ -39,6 +43,7 @@ def _advance_gait_time_kernel(
     draw_ok: wp.array2d[wp.int32],
     armed: wp.array2d[wp.int32],
     failed_first: int,
+    wait_touchdown: int,
     period: float,
     gait_time: wp.array[wp.float32],
 ):
@@ -58,6 +63,13 @@ def _advance_gait_time_kernel(
                 t = t + float(best) * (0.25 * period)
                 if _swing_window(t, period) != (k + best) % 4:
                     t = t + _EDGE_NUDGE * period
+    if wait_touchdown != 0 and t_old != 0.0:
+        k_new = _swing_window(t, period)
+        if k_new != _swing_window(t_old, period):
+            swing_leg = (3 - k_new + 4) % 4
+            for leg in range(4):
+                if leg != swing_leg and armed[w, leg] != 0:
+                    t = t_old  # a foot is still in the air: the next swing waits for it
     gait_time[w] = t
 
 
@@ -68,6 +80,7 @@ def advance_gait_time(
     armed: wp.array,
     failed_first: bool,
     period: float = GAIT_PERIOD,
+    wait_touchdown: bool = False,
 ) -> None:
     """Advance the gait time by one control step, in place; see the module docstring.
 
@@ -78,11 +91,14 @@ def advance_gait_time(
         armed: (W, 4) int32, the foot has lifted off since its last draw (adhesion state).
         failed_first: jump to a failed foot's swing window at a window's start.
         period: gait period T [s].
+        wait_touchdown: hold the gait time rather than open a swing window while a foot
+            other than the window's own is ``armed`` (in the air since its lift-off).
     """
     wp.launch(
         _advance_gait_time_kernel,
         dim=gait_time.shape[0],
-        inputs=[float(dt), draw_ok, armed, int(bool(failed_first)), float(period)],
+        inputs=[float(dt), draw_ok, armed, int(bool(failed_first)), int(bool(wait_touchdown)),
+                float(period)],
         outputs=[gait_time],
         device=gait_time.device,
     )

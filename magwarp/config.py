@@ -85,6 +85,13 @@ class SimConfig:
     held one (kernels.gait; docs/results.md, "A failed foot swings next"). The clock reads
     the sim's draw outcome: on hardware that needs a pad that senses its own hold. Off: the
     paper's clock, phi_i = 2 pi t / T + (pi/2) i from the episode time."""
+    swing_waits_for_touchdown: bool = False
+    """Beyond the paper: the gait clock does not open the next leg's swing window while
+    another foot is still in the air (lifted off and not yet touched down, by the adhesion
+    state): it holds at the end of the current window until that foot lands, so a swing that
+    a noisy or slow leg leaves short never leaves the robot on two feet (kernels.gait;
+    docs/results.md, "Late touchdowns"). On hardware it needs a touchdown sensor or the
+    estimator's contact. Off: the paper's clock runs on the episode time."""
     swing_lift: float = 0.0
     """[m] Beyond the paper: a swing prior added to the policy's joint targets. In each
     leg's swing window (a non-zero command, after the settle steps) its targets move along

@@ -680,7 +680,8 @@ class ClimbEnv:
         wp.launch(_advance_time, dim=self.num_worlds, inputs=[self.control_dt],
                   outputs=[b.ep_time])  # fmt: skip
         kgait.advance_gait_time(b.gait_time, self.control_dt, self.adhesion.draw_ok,
-                                self.adhesion.armed, sim.failed_foot_swings_next)  # fmt: skip
+                                self.adhesion.armed, sim.failed_foot_swings_next,
+                                wait_touchdown=sim.swing_waits_for_touchdown)  # fmt: skip
         self._measure()
         kobs.gait_clock(b.gait_time, b.phase, b.swing)
         kst.estimate_torque(b.target_applied, b.meas["q"], b.meas["qd"], b.kp_abs, b.kd_abs,

@@ -121,6 +121,7 @@ def policy_metadata(ckpt: dict[str, Any], env_cfg, config_text: str, ablation, p
         "gravity_feedforward": bool(sim.gravity_feedforward),
         "settle_steps": int(sim.settle_steps),
         "failed_foot_swings_next": bool(sim.failed_foot_swings_next),
+        "swing_waits_for_touchdown": bool(sim.swing_waits_for_touchdown),
         "swing_lift": float(sim.swing_lift),
         "swing_lift_dq": json.dumps([float(v) for v in lift_dq]),
         "swing_stride": float(sim.swing_stride),
@@ -388,8 +389,10 @@ def verify_export(path: str | Path, fmt: str, policy: str, samples: int = 256,
             u = rng.uniform
             # a policy trained with the gait rule: its runtime reads the pads' hold sensors
             pads = np.zeros((1, 4), dtype=bool) if runtime.failed_foot_swings_next else None
+            air = np.zeros((1, 4), dtype=bool) if runtime.swing_waits_for_touchdown else None
             meas = Measurement(u(-1, 1, 12), u(-3, 3, 12), g / np.linalg.norm(g), u(-1, 1, 3),
-                               u(-0.2, 0.2, 12), u(-0.5, 0.5, 3), pad_failed=pads)  # fmt: skip
+                               u(-0.2, 0.2, 12), u(-0.5, 0.5, 3), pad_failed=pads,
+                               pad_airborne=air)  # fmt: skip
             t0 = time.perf_counter()
             runtime.step(meas)
             if k >= 20:

@@ -161,7 +161,7 @@ def test_epm_rules_sim_and_hardware():
         EpmRule(1, "sometimes")
 
 
-def _env_and_controllers(model, overrides=()):
+def _env_and_controllers(model, overrides=(), horizon_s=0.3):
     from magwarp.env import ClimbEnv
     from magwarp.evaluation.onnx_controller import OnnxController
     from magwarp.evaluation.runner import (
@@ -174,7 +174,8 @@ def _env_and_controllers(model, overrides=()):
 
     pc, oc = PolicyController(model["ckpt"]), OnnxController(model["onnx"])
     # 0.3 s episodes: every world resets (time-out or fall) several times in 50 steps
-    opts = EvalOptions(episodes=3, horizon_s=0.3, worlds=3, seed=1, overrides=tuple(overrides))
+    opts = EvalOptions(episodes=3, horizon_s=horizon_s, worlds=3, seed=1,
+                       overrides=tuple(overrides))  # fmt: skip
     check_device("cpu")
     env = ClimbEnv(eval_env_config(pc.base_env_config(), opts, False, 90.0, 1.0))
     pc.bind(env)
@@ -253,6 +254,52 @@ def test_runtime_gait_rule_needs_the_pads_and_moves_the_clock_to_a_failed_pad(mo
     assert rt.time.tolist() == pytest.approx([0.04, 0.04])  # the settle clock is not moved
     with pytest.raises(DeployError, match=r"\(2, 4\)"):
         rt.step(Measurement(**meas[2], pad_failed=failed[:1]))
+
+
+def test_sim_to_sim_runtime_follows_the_envs_clock_when_swings_wait_for_touchdown(
+    model, torch_one_thread
+):
+    """``sim.swing_waits_for_touchdown`` with the swing lift: the env's clock holds in some
+    worlds, and the runtime, told the feet in the air as pad_airborne, observes the same
+    clock."""
+    from magwarp.evaluation.runner import set_condition
+
+    overrides = ["sim.swing_waits_for_touchdown=true", "sim.swing_lift=0.04"]
+    env, _pc, oc = _env_and_controllers(model, overrides, horizon_s=3.0)
+    assert oc.runtime.swing_waits_for_touchdown
+    set_condition(env, 0.0, 1.0)  # on the floor, where the untrained policy stands
+    env.reset()
+    diff, behind = 0.0, 0
+    for _ in range(150):
+        actions, contact = oc.act(env)
+        diff = max(diff, float(np.abs(oc.last.obs - env.obs.numpy()).max()))
+        env.step(actions, contact_prob=contact)
+        behind += int((env.buf.gait_time.numpy() < env.buf.ep_time.numpy() - 0.01).sum())
+    assert diff <= TOL
+    assert behind > 0  # the wait held the clock
+
+
+def test_runtime_touchdown_wait_needs_the_pads_and_holds_the_clock_for_a_pad_in_the_air(model):
+    from magwarp.kernels.reference.gait import swing_window_f32
+
+    from magwarp.deploy import DeployError
+
+    rt = ClimbRuntime(model["onnx"], 2, swing_waits_for_touchdown=True)
+    assert not ClimbRuntime(model["onnx"], 2).swing_waits_for_touchdown  # the export's default
+    meas = _measurements(20, 2, seed=4)
+    with pytest.raises(DeployError, match="pad_airborne"):
+        rt.step(Measurement(**meas[0]))
+    rt.reset()
+    air = np.zeros((2, 4), dtype=bool)
+    for k in range(20):
+        air[0, 0] = k >= 1  # robot 0's RR pad is in the air from the second step on
+        rt.step(Measurement(**meas[k], pad_airborne=air.copy()))
+    # robot 0 holds at the end of FL's window (window 0), robot 1 went on into RL's
+    assert swing_window_f32(rt.gait_time).tolist() == [0, 1]
+    assert rt.gait_time[0] < 0.3 < rt.gait_time[1]
+    assert rt.time.tolist() == pytest.approx([0.4, 0.4])  # the episode time is not held
+    with pytest.raises(DeployError, match=r"\(2, 4\)"):
+        rt.step(Measurement(**meas[0], pad_airborne=air[:1]))
 
 
 def test_independent_rollouts_of_onnx_and_torch_agree(model, torch_one_thread):

@@ -561,6 +561,44 @@ def test_swing_lift_steps_each_foot_past_the_liftoff_height_and_the_robot_stays(
     assert peaks[0.02].min() > 3e-3
 
 
+def test_with_the_touchdown_wait_no_swing_opens_while_another_foot_is_in_the_air():
+    """``env.sim.swing_waits_for_touchdown``: a noisy walk of the swing priors on the wall
+    (joint noise of std 0.1, which leaves swings short) never opens a leg's swing window
+    while another foot is still in the air, and the clock does wait; without the rule it
+    opens windows over feet in the air."""
+    from magwarp.kernels.reference.gait import swing_window_f32
+
+    opened_over_air = {}
+    for wait in (False, True):
+        sim = dataclasses.replace(SimConfig(), swing_lift=0.02, swing_stride=0.06,
+                                  gravity_feedforward=True, swing_waits_for_touchdown=wait)
+        env = make_env(8, theta_deg=90.0, p_attach=1.0, sim=sim,
+                       commands=CommandSettings(standing_fraction=0.0))  # fmt: skip
+        env.reset()
+        g = torch.Generator().manual_seed(3)
+        count, held, alive = 0, 0, np.ones(8, bool)
+        for _ in range(round(2.4 / env.control_dt)):
+            t_old = env.buf.gait_time.numpy().copy()
+            a = hold_actions(env, 1.0)
+            a[:, :12] += 0.1 * torch.randn(8, 12, generator=g)
+            a[:, 12:] = 1.0 - torch.from_numpy(env.buf.swing.numpy().astype(np.float32))
+            env.step(a)
+            armed = env.adhesion.armed.numpy() != 0  # as the clock's advance saw it
+            t = env.buf.gait_time.numpy()
+            k = swing_window_f32(t)
+            opens = (k != swing_window_f32(t_old)) & (t_old > 0.0) & (t > t_old) & alive
+            others = armed.copy()
+            others[np.arange(8), 3 - k] = False
+            count += int((opens & others.any(axis=1)).sum())
+            held += int(((t == t_old) & alive).sum())
+            alive &= env.done.numpy() == 0
+        opened_over_air[wait] = count
+        if wait:
+            assert held > 0
+    assert opened_over_air[True] == 0
+    assert opened_over_air[False] > 0
+
+
 def test_swing_stride_walks_the_robot_on_the_wall_at_the_commanded_velocity():
     """``env.sim.swing_stride``: on the wall, nominal joint actions with the swing magnet
     off and a 2 cm lift step in place; with the stride as well the robot walks at the

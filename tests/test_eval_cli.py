@@ -132,7 +132,10 @@ def test_markdown_output(hold_run):
         (["--controller", "hold", "--magnets", "sky"], "--magnets"),
         (["--controller", "hold", "--actions", "noisy"], "--actions"),
         (["--controller", "hold", "--actions", "sampled"], "needs a --policy"),
+        (["--controller", "hold", "--joint-noise", "-0.1"], "--joint-noise must be in"),
+        (["--controller", "hold", "--joint-noise", "nan"], "--joint-noise must be in"),
         (["--controller", "mpc", "--set", "sim.failed_foot_swings_next=true"], "the MPC's gait"),
+        (["--controller", "mpc", "--set", "sim.swing_waits_for_touchdown=true"], "the MPC's gait"),
         (["--controller", "mpc", "--set", "sim.swing_lift=0.02"], "plans its own swings"),
         (["--controller", "mpc", "--set", "sim.swing_stride=0.05"], "plans its own footholds"),
         (["--controller", "hold", "--set", "sim.swing_stride=0.5"], "swing_stride must be in"),
@@ -320,6 +323,48 @@ def test_sampled_actions_draw_from_the_capped_training_distribution(mode):
     other, _ = _sampling_pair(mode, seed=6)
     assert torch.equal(again.act(None)[0], actions)
     assert not torch.equal(other.act(None)[0], actions)
+
+
+def test_joint_noise_adds_seeded_white_noise_to_the_joint_actions_only():
+    import torch
+
+    from magwarp.evaluation.runner import JointNoise
+
+    class Inner:
+        name, standing, default_label = "gait", False, "gait prior"
+
+        def describe(self):
+            return {"controller": "gait"}
+
+        def act(self, env):
+            return torch.full((4000, 16), 0.2), torch.full((4000, 4), 0.9)
+
+    def noisy(seed):
+        return JointNoise(Inner(), 0.05, seed)
+
+    c = noisy(3)
+    actions, prob = c.act(None)
+    noise = actions[:, :12] - 0.2
+    torch.testing.assert_close(noise.std(dim=0), torch.full((12,), 0.05), rtol=0.06, atol=0.0)
+    assert float(noise.mean().abs()) < 0.002
+    assert torch.equal(actions[:, 12:], torch.full((4000, 4), 0.2))  # magnets pass
+    torch.testing.assert_close(prob, torch.full((4000, 4), 0.9))
+    second, _ = c.act(None)
+    assert not torch.equal(second, actions)  # a fresh draw every step
+    assert torch.equal(noisy(3).act(None)[0], actions)  # reproducible from the seed
+    assert not torch.equal(noisy(4).act(None)[0], actions)
+    assert c.describe() == {"controller": "gait", "joint_noise": 0.05}
+    assert c.default_label == "gait prior + joint noise 0.05"
+
+
+def test_joint_noise_end_to_end_on_the_gait_prior(tmp_path):
+    out = tmp_path / "noise.json"
+    _main(["eval", "--controller", "gait", "--episodes", "2", "--horizon", "0.2",
+           "--p-attach", "1.0", "--joint-noise", "0.05", "--json", str(out)])  # fmt: skip
+    doc = _strict_loads(out.read_text())
+    check_schema(doc)
+    assert doc["config"]["joint_noise"] == 0.05
+    assert doc["label"].endswith("+ joint noise 0.05")
 
 
 def test_evaluation_uses_the_papers_stuck_rule_whatever_trained():

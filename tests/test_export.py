@@ -150,6 +150,11 @@ def test_onnx_graph_opset_and_metadata(exported):
     on = {**meta, "failed_foot_swings_next": "True"}
     assert PolicyInfo.from_metadata(on).failed_foot_swings_next
     assert not PolicyInfo.from_metadata(old).failed_foot_swings_next
+    assert meta["swing_waits_for_touchdown"] == "False"
+    on = {**meta, "swing_waits_for_touchdown": "True"}
+    assert PolicyInfo.from_metadata(on).swing_waits_for_touchdown
+    before = {k: v for k, v in meta.items() if k != "swing_waits_for_touchdown"}
+    assert not PolicyInfo.from_metadata(before).swing_waits_for_touchdown
     assert math.isclose(float(meta["control_rate_hz"]), 50.0)
     assert math.isclose(float(meta["control_dt"]), 0.02)
     assert meta["config_hash"] == "0123456789abcdef"
@@ -224,11 +229,11 @@ def test_bad_input_is_one_line_with_exit_2(exported, args, needle, capsys):
 
 @pytest.mark.parametrize("rule", [False, True])
 def test_export_verify_checks_the_graph_and_times_the_runtime(tmp_path, capsys, rule):
-    """``--verify`` of a policy trained with or without the gait rule (whose runtime then
-    reads the pads' hold sensors) and with the swing lift: exit 0, the graph's largest
-    difference from the torch policy within 1e-5."""
+    """``--verify`` of a policy trained with or without the gait rules (whose runtime then
+    reads the pads' hold and touchdown sensors) and with the swing lift: exit 0, the
+    graph's largest difference from the torch policy within 1e-5."""
     ckpt = random_checkpoint(tmp_path / "p.pt", seed=3, failed_foot_swings_next=rule,
-                             swing_lift=0.02)  # fmt: skip
+                             swing_waits_for_touchdown=rule, swing_lift=0.02)  # fmt: skip
     main(["export", "--policy", str(ckpt), "--out", str(tmp_path / "p.onnx"), "--verify"])
     out = capsys.readouterr().out
     diff = float(out.split("max |onnx - torch| = ")[1].split()[0])

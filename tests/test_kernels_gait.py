@@ -26,10 +26,11 @@ DT = 0.02
 RR, FR, RL, FL = range(4)
 
 
-def _kernel(t, draw_ok, armed, failed_first, dt=DT):
+def _kernel(t, draw_ok, armed, failed_first, dt=DT, wait_touchdown=False):
     g = wp.array(np.asarray(t, dtype=np.float32), dtype=wp.float32, device="cpu")
     advance_gait_time(g, dt, wp.array(draw_ok, dtype=wp.int32, device="cpu"),
-                      wp.array(armed, dtype=wp.int32, device="cpu"), failed_first)  # fmt: skip
+                      wp.array(armed, dtype=wp.int32, device="cpu"), failed_first,
+                      wait_touchdown=wait_touchdown)  # fmt: skip
     return g.numpy()
 
 
@@ -61,6 +62,54 @@ def test_advance_gait_time_matches_its_twin_on_random_inputs(seed, failed_first)
     quarters = (got[jumped] - plain[jumped]) / np.float32(0.3)
     np.testing.assert_allclose(quarters, np.round(quarters), atol=1e-3)
     assert set(np.round(quarters).astype(int)) <= {1, 2, 3}
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+@pytest.mark.parametrize("failed_first", [False, True])
+def test_the_touchdown_wait_matches_its_twin_and_holds_only_for_a_foot_in_the_air(
+    seed, failed_first
+):
+    rng = np.random.default_rng(seed)
+    W = 1500
+    # a third of the worlds one step before a window's end, where the wait can act
+    edge = rng.integers(1, 40, W // 3) * np.float32(0.3) - np.float32(0.5 * DT)
+    t = np.concatenate([edge, rng.uniform(0.0, 12.0, W // 3),
+                        np.zeros(W - 2 * (W // 3))]).astype(np.float32)  # fmt: skip
+    draw_ok = (rng.random((W, 4)) < 0.7).astype(np.int32)
+    armed = (rng.random((W, 4)) < 0.3).astype(np.int32)
+    got = _kernel(t, draw_ok, armed, failed_first, DT, wait_touchdown=True)
+    want = advance_gait_time_ref(t, DT, draw_ok, armed, failed_first, wait_touchdown=True)
+    np.testing.assert_array_equal(got, want)
+    held = got == t
+    assert held.sum() > 100
+    assert not held[t == 0.0].any()  # an episode's start never waits
+    # each held world was about to open a window while another foot was in the air
+    free = advance_gait_time_ref(t, DT, draw_ok, armed, failed_first)
+    opening = 3 - swing_window_f32(free[held])
+    others = armed[held].astype(bool)
+    others[np.arange(held.sum()), opening] = False
+    assert others.any(axis=1).all()
+    # and every world that advanced did so as without the wait
+    np.testing.assert_array_equal(got[~held], free[~held])
+
+
+def test_the_clock_holds_at_a_window_end_until_the_foot_in_the_air_lands():
+    """FL swings in the first window; it is still in the air at the window's end, so RL's
+    window does not open: the gait time stays until FL touches down, then goes on."""
+    draw_ok, armed = np.ones((1, 4), np.int32), np.zeros((1, 4), np.int32)
+    t = np.zeros(1, dtype=np.float32)
+    times = []
+    for k in range(40):
+        armed[0, FL] = 1 if 1 <= k < 25 else 0  # lifted at step 1, lands at step 25
+        t = _kernel(t, draw_ok, armed, True, wait_touchdown=True)
+        times.append(float(t[0]))
+    times = np.array(times, dtype=np.float32)
+    window = swing_window_f32(times)  # window 0 is FL's swing, window 1 RL's
+    assert (window[:25] == 0).all()  # held in FL's window while FL is up
+    held = times[14]
+    assert held < 0.3 and (times[14:25] == held).all()
+    assert window[25] == 1 and times[25] == pytest.approx(held + DT)  # it lands: RL's opens
+    assert np.diff(times[25:]).min() == pytest.approx(DT, abs=1e-5)
 
 
 def _walk(draw_ok, armed, steps, failed_first=True, on_step=None):

@@ -34,11 +34,33 @@ def advance_gait_time_ref(
     armed: np.ndarray,
     failed_first: bool,
     period: float = GAIT_PERIOD,
+    wait_touchdown: bool = False,
 ) -> np.ndarray:
     """Twin of :func:`magwarp.kernels.gait.advance_gait_time`: (W,) float32 new gait time."""
-    if not failed_first:
-        return np.asarray(gait_time, dtype=np.float32) + np.float32(dt)
-    return advance_gait_time_failed(gait_time, dt, failed_draw(draw_ok, armed), period)
+    if failed_first:
+        t = advance_gait_time_failed(gait_time, dt, failed_draw(draw_ok, armed), period)
+    else:
+        t = np.asarray(gait_time, dtype=np.float32) + np.float32(dt)
+    if wait_touchdown:
+        t = hold_for_touchdown(gait_time, t, np.asarray(armed) != 0, period)
+    return t
+
+
+def hold_for_touchdown(
+    gait_time: np.ndarray, advanced: np.ndarray, airborne: np.ndarray, period: float = GAIT_PERIOD
+) -> np.ndarray:
+    """The touchdown wait (``env.sim.swing_waits_for_touchdown``): where the advance from
+    ``gait_time`` to ``advanced`` (W,) opens a new swing window while a foot other than the
+    window's own is ``airborne`` (W, 4) bool (lifted off, not yet touched down), the gait
+    time stays at ``gait_time``. An episode's start (0) never waits. (W,) float32."""
+    f32 = np.float32
+    t_old = np.asarray(gait_time, dtype=f32)
+    t = np.asarray(advanced, dtype=f32)
+    k = swing_window_f32(t, period)
+    opens = (k != swing_window_f32(t_old, period)) & (t_old != f32(0.0))
+    others = np.arange(N_LEGS)[None, :] != ((3 - k) % 4)[:, None]
+    waiting = opens & (np.asarray(airborne, dtype=bool) & others).any(axis=1)
+    return np.where(waiting, t_old, t).astype(f32)
 
 
 def advance_gait_time_failed(

@@ -126,11 +126,12 @@ class MPCConfig:
 
 def mpc_env_config(cfg: EnvConfig) -> EnvConfig:
     """``cfg`` with the policy-side gait options off: the MPC plans its own swings on the
-    episode time, so a policy's ``sim.swing_lift``, ``sim.swing_stride`` and
-    ``sim.failed_foot_swings_next`` (which :meth:`MPCController.bind` refuses) do not apply
-    to it."""
+    episode time, so a policy's ``sim.swing_lift``, ``sim.swing_stride``,
+    ``sim.failed_foot_swings_next`` and ``sim.swing_waits_for_touchdown`` (which
+    :meth:`MPCController.bind` refuses) do not apply to it."""
     sim = dataclasses.replace(cfg.sim, swing_lift=0.0, swing_stride=0.0,
-                              failed_foot_swings_next=False)  # fmt: skip
+                              failed_foot_swings_next=False,
+                              swing_waits_for_touchdown=False)  # fmt: skip
     return dataclasses.replace(cfg, sim=sim)
 
 
@@ -154,6 +155,9 @@ class MPCController:
     def bind(self, env) -> None:
         if env.cfg.sim.failed_foot_swings_next:
             raise ConfigError("sim.failed_foot_swings_next moves the env's clock; the MPC's "
+                              "gait follows the episode time: leave it off for the MPC")
+        if env.cfg.sim.swing_waits_for_touchdown:
+            raise ConfigError("sim.swing_waits_for_touchdown holds the env's clock; the MPC's "
                               "gait follows the episode time: leave it off for the MPC")
         if env.cfg.sim.swing_lift > 0.0:
             raise ConfigError("sim.swing_lift adds a swing to a policy's targets; the MPC "

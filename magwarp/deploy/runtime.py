@@ -25,7 +25,10 @@ feeds the policy (``magwarp.env.ClimbEnv._observe``, docs/observations.md):
    With ``failed_foot_swings_next`` (the env's ``sim.failed_foot_swings_next``) the clock
    runs on a gait time instead, advanced at the start of the next step by
    ``magwarp.kernels.reference.gait.advance_gait_time_failed`` from the pads that report a
-   failed hold (``Measurement.pad_failed``), so a failed foot swings next.
+   failed hold (``Measurement.pad_failed``), so a failed foot swings next. With
+   ``swing_waits_for_touchdown`` (the env's ``sim.swing_waits_for_touchdown``) the gait
+   time also holds where a swing window would open while another pad is in the air
+   (``Measurement.pad_airborne``; ``magwarp.kernels.reference.gait.hold_for_touchdown``).
 
 Nothing here imports warp or torch.
 """
@@ -42,6 +45,7 @@ from magwarp.deploy.epm import EpmRule
 from magwarp.errors import MagwarpError
 from magwarp.kernels.reference.gait import (
     advance_gait_time_failed,
+    hold_for_touchdown,
     stride_joint_offsets_ref,
     stride_offset_ref,
     swing_lift_targets_ref,
@@ -85,6 +89,10 @@ class PolicyInfo:
     failed_foot_swings_next: bool = False
     """Trained with the env's ``sim.failed_foot_swings_next``: the runtime's default for the
     gait rule (it then needs ``Measurement.pad_failed``). Older exports read False."""
+    swing_waits_for_touchdown: bool = False
+    """Trained with the env's ``sim.swing_waits_for_touchdown``: the runtime's default for
+    the touchdown wait (it then needs ``Measurement.pad_airborne``). Older exports read
+    False."""
     swing_lift: float = 0.0
     """Trained with the env's ``sim.swing_lift`` [m]: the runtime adds the clock's swing
     lift to the joint targets. Older exports read 0."""
@@ -122,6 +130,8 @@ class PolicyInfo:
                 gravity_feedforward=meta.get("gravity_feedforward", "False") == "True",
                 settle_steps=int(meta.get("settle_steps", "0")),
                 failed_foot_swings_next=meta.get("failed_foot_swings_next", "False") == "True",
+                swing_waits_for_touchdown=meta.get("swing_waits_for_touchdown", "False")
+                == "True",
                 swing_lift=float(meta.get("swing_lift", "0.0")),
                 swing_lift_dq=np.asarray(json.loads(meta.get("swing_lift_dq", "[]")),
                                          dtype=np.float32),
@@ -196,7 +206,9 @@ class Measurement:
     centres in the base frame [m] (forward kinematics); command: (B, 3) (vx, vy, wz);
     pad_failed: (B, 4) bool, only for ``failed_foot_swings_next``: the pad touched down and
     does not hold (a failed attachment, e.g. from a flux or pull sensor) and has not lifted
-    off since, in the state after the previous step.
+    off since, in the state after the previous step; pad_airborne: (B, 4) bool, only for
+    ``swing_waits_for_touchdown``: the pad has lifted off past the lift-off height and not
+    touched down since, in the state after the previous step.
     """
 
     q: np.ndarray
@@ -206,6 +218,7 @@ class Measurement:
     foot_pos_b: np.ndarray
     command: np.ndarray
     pad_failed: np.ndarray | None = None
+    pad_airborne: np.ndarray | None = None
 
 
 @dataclass
@@ -242,11 +255,15 @@ class ClimbRuntime:
         threads: onnxruntime intra-op threads.
         failed_foot_swings_next: the gait rule of the env's ``sim.failed_foot_swings_next``
             (None: as the policy was trained); each step then needs ``pad_failed``.
+        swing_waits_for_touchdown: the touchdown wait of the env's
+            ``sim.swing_waits_for_touchdown`` (None: as the policy was trained); each step
+            then needs ``pad_airborne``.
     """
 
     def __init__(self, policy: str | Path | OnnxPolicy, num_robots: int = 1,
                  epm_rule: str | None = None, threads: int = 1,
-                 failed_foot_swings_next: bool | None = None):  # fmt: skip
+                 failed_foot_swings_next: bool | None = None,
+                 swing_waits_for_touchdown: bool | None = None):  # fmt: skip
         self.policy = policy if isinstance(policy, OnnxPolicy) else OnnxPolicy(policy, threads)
         info = self.info = self.policy.info
         B, h, P = int(num_robots), info.layout.history, info.layout.proprio_size
@@ -263,10 +280,15 @@ class ClimbRuntime:
         self.target_hist = np.zeros((B, 2, 12), dtype=np.float32)
         self.time = np.zeros(B, dtype=np.float32)
         self.gait_time = np.zeros(B, dtype=np.float32)
-        """The clock's time with ``failed_foot_swings_next`` (else the clock reads ``time``)."""
+        """The clock's time with ``failed_foot_swings_next`` or ``swing_waits_for_touchdown``
+        (else the clock reads ``time``)."""
         self.failed_foot_swings_next = bool(
             info.failed_foot_swings_next if failed_foot_swings_next is None
             else failed_foot_swings_next
+        )  # fmt: skip
+        self.swing_waits_for_touchdown = bool(
+            info.swing_waits_for_touchdown if swing_waits_for_touchdown is None
+            else swing_waits_for_touchdown
         )  # fmt: skip
         self.starting = np.ones(B, dtype=bool)
         self.reset()
@@ -306,7 +328,7 @@ class ClimbRuntime:
             np.asarray(meas.gravity_b, np.float32).reshape(B, 3),
             np.asarray(meas.ang_vel_b, np.float32).reshape(B, 3),
             foot,
-            self.gait_time if self.failed_foot_swings_next else self.time,
+            self.clock_time,
             np.asarray(meas.command, np.float32).reshape(B, 3),
             None if noise is None else noise.uniforms[:, : layout.n_noise],
             1.0 if noise is None else noise.scale,
@@ -330,7 +352,7 @@ class ClimbRuntime:
         info, geo = self.info, self.info.stride_geometry
         if info.swing_stride <= 0.0:
             return None
-        clock = self.gait_time if self.failed_foot_swings_next else self.time
+        clock = self.clock_time
         settle = (info.settle_steps - 0.5) * self.control_dt
         foot = np.asarray(geo["foot"])
         off = stride_offset_ref(clock, np.asarray(meas.command).reshape(-1, 3), self.time,
@@ -339,20 +361,40 @@ class ClimbRuntime:
                                       np.asarray(geo["side"]), tuple(geo["dims"]))  # fmt: skip
         return off, dq
 
+    @property
+    def clock_time(self) -> np.ndarray:
+        """(B,) float32 time the gait clock reads: the gait time under a gait rule, else
+        the episode time."""
+        if self.failed_foot_swings_next or self.swing_waits_for_touchdown:
+            return self.gait_time
+        return self.time
+
+    def _pads(self, meas: Measurement, name: str, rule: str, what: str) -> np.ndarray:
+        pads = getattr(meas, name)
+        if pads is None:
+            raise DeployError(f"{rule} needs Measurement.{name}, {what}")
+        pads = np.asarray(pads, dtype=bool)
+        if pads.shape != (self.num_robots, 4):
+            raise DeployError(f"Measurement.{name} must be ({self.num_robots}, 4), got "
+                              f"{pads.shape}")  # fmt: skip
+        return pads
+
     def _advance_gait(self, meas: Measurement) -> None:
-        """With the gait rule, the previous step's advance of the gait time, from the pads'
+        """With a gait rule, the previous step's advance of the gait time, from the pads'
         state after that step: the env advances after its physics, and the runtime learns
         that state from this step's measurement. A robot that starts an episode keeps 0."""
-        if not self.failed_foot_swings_next:
+        if not (self.failed_foot_swings_next or self.swing_waits_for_touchdown):
             return
-        if meas.pad_failed is None:
-            raise DeployError("failed_foot_swings_next needs Measurement.pad_failed, the pads "
-                              "whose attachment failed")  # fmt: skip
-        B = self.num_robots
-        failed = np.asarray(meas.pad_failed, dtype=bool)
-        if failed.shape != (B, 4):
-            raise DeployError(f"Measurement.pad_failed must be ({B}, 4), got {failed.shape}")
-        moved = advance_gait_time_failed(self.gait_time, self.control_dt, failed)
+        if self.failed_foot_swings_next:
+            failed = self._pads(meas, "pad_failed", "failed_foot_swings_next",
+                                "the pads whose attachment failed")  # fmt: skip
+            moved = advance_gait_time_failed(self.gait_time, self.control_dt, failed)
+        else:
+            moved = (self.gait_time + np.float32(self.control_dt)).astype(np.float32)
+        if self.swing_waits_for_touchdown:
+            airborne = self._pads(meas, "pad_airborne", "swing_waits_for_touchdown",
+                                  "the pads in the air since their lift-off")  # fmt: skip
+            moved = hold_for_touchdown(self.gait_time, moved, airborne)
         self.gait_time = np.where(self.starting, self.gait_time, moved).astype(np.float32)
 
     def step(self, meas: Measurement, noise: SensorNoise | None = None) -> StepOutput:
@@ -373,7 +415,7 @@ class ClimbRuntime:
         self.target_hist[:, 1] = self.target_hist[:, 0]
         self.target_hist[:, 0] = targets
         if info.swing_lift > 0.0:
-            clock = self.gait_time if self.failed_foot_swings_next else self.time
+            clock = self.clock_time
             targets = swing_lift_targets_ref(clock, np.asarray(meas.command).reshape(-1, 3),
                                              self.time, settle, info.swing_lift_dq,
                                              info.swing_lift, targets)  # fmt: skip

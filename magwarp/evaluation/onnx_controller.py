@@ -10,7 +10,9 @@ on the robot; the runtime's raw actions and estimated contact probabilities go t
 ``env.step``. Sim-only signals: an episode start (``env.buf.ep_time == 0``: the env
 reset the world) restarts the runtime for that world; with ``sim.failed_foot_swings_next``
 the adhesion state's failed draws stand in for the pads' hold sensors
-(``Measurement.pad_failed``); and with ``sensor_noise`` (default)
+(``Measurement.pad_failed``); with ``sim.swing_waits_for_touchdown`` its ``armed`` feet
+stand in for a touchdown sensor (``Measurement.pad_airborne``); and with ``sensor_noise``
+(default)
 the env's noise draws (``u_noise``, ``noise_scale``, ``ori_bias``) are applied inside the
 runtime as the env applies them to its own observation, so the ONNX policy is evaluated
 under the same observation noise as the checkpoint.
@@ -77,6 +79,7 @@ class OnnxController:
         self.runtime = ClimbRuntime(
             self.model, env.num_worlds, epm_rule=env.cfg.adhesion.epm_rule,
             failed_foot_swings_next=env.cfg.sim.failed_foot_swings_next,
+            swing_waits_for_touchdown=env.cfg.sim.swing_waits_for_touchdown,
         )  # fmt: skip
         t, m, b = wp.to_torch, env.buf.meas, env.buf
         self._draw = (t(env.adhesion.draw_ok), t(env.adhesion.armed))
@@ -110,6 +113,9 @@ class OnnxController:
 
             # what a hold sensor reports
             host["pad_failed"] = failed_draw(*(v.cpu().numpy() for v in self._draw))
+        if self.runtime.swing_waits_for_touchdown:
+            # what a touchdown sensor reports
+            host["pad_airborne"] = self._draw[1].cpu().numpy() != 0
         starting = self._ep_time.cpu().numpy() == 0.0
         if starting.any():
             self.runtime.reset(starting)

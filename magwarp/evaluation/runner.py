@@ -80,6 +80,7 @@ class NotAvailableError(MagwarpError):
 MAGNET_SOURCES = ("controller", "clock")
 """Values of ``--magnets``: the controller's own magnet commands or the gait clock's."""
 ACTION_MODES = ("mean", "sampled", "sampled-magnets")
+MAX_JOINT_NOISE = 1.0
 """Values of ``--actions``: a policy's mean actions (the evaluation), or samples of its
 training distribution, for all 16 actions or for the 4 magnet commands only (diagnostics)."""
 
@@ -113,6 +114,10 @@ class EvalOptions:
     (drawn from the training distribution, mean + std * N(0, 1), seeded by ``seed``) or
     ``sampled-magnets`` (only the 4 magnet commands drawn): diagnostics of what the
     exploration noise does that the mean does not."""
+    joint_noise: float = 0.0
+    """Std of white Gaussian noise added to any controller's 12 joint actions every control
+    step (action units; seeded by ``seed``): a diagnostic of how much exploration-like
+    noise a gait survives. 0: none."""
 
     @property
     def num_worlds(self) -> int:
@@ -188,6 +193,9 @@ def validate(opts: EvalOptions) -> None:
         opts.policy is None or Path(opts.policy).suffix.lower() == ".onnx"
     ):
         raise ConfigError("--actions sampled* needs a --policy checkpoint (.pt or pretrained)")
+    if not (math.isfinite(opts.joint_noise) and 0.0 <= opts.joint_noise <= MAX_JOINT_NOISE):
+        raise ConfigError(f"--joint-noise must be in [0, {MAX_JOINT_NOISE:g}], got "
+                          f"{opts.joint_noise:g}")  # fmt: skip
     if opts.record is not None:
         from magwarp.usd.scene import check_usd_path, require_pxr
 
@@ -430,6 +438,31 @@ class SampledActions(_Diagnostic):
         return mean + noise * self._std, prob
 
 
+class JointNoise(_Diagnostic):
+    """Wraps any controller: white Gaussian noise of std ``std`` (action units) added to its
+    12 joint actions every step, from a generator of its own seeded by ``seed`` (the env's
+    random streams are untouched); the magnet commands and contact probabilities pass."""
+
+    def __init__(self, inner: Controller, std: float, seed: int):
+        super().__init__(inner, f"joint noise {std:g}", "joint_noise", float(std))
+        self.std = float(std)
+        self.seed = int(seed)
+        self._gen = None
+
+    def act(self, env):
+        import torch
+
+        actions, *rest = self.inner.act(env)
+        if self._gen is None or self._gen.device != actions.device:
+            self._gen = torch.Generator(device=actions.device)
+            self._gen.manual_seed(self.seed)
+        noise = torch.randn((actions.shape[0], 12), generator=self._gen,
+                            device=actions.device, dtype=actions.dtype)  # fmt: skip
+        noisy = actions.clone()
+        noisy[:, :12] += self.std * noise
+        return (noisy, *rest)
+
+
 def make_controller(controller: str | None, policy: str | None) -> Controller:
     """The controller of ``--controller`` / ``--policy`` (exactly one must be given)."""
     if controller is not None and policy is not None:
@@ -649,6 +682,8 @@ def evaluate(opts: EvalOptions, note: Callable[[str], None] | None = None) -> di
         controller = SampledActions(controller, opts.actions, opts.seed)
     if opts.magnets == "clock":
         controller = ClockMagnets(controller)
+    if opts.joint_noise > 0.0:
+        controller = JointNoise(controller, opts.joint_noise, opts.seed)
     conditions = [(th, p) for th in opts.theta_deg for p in opts.p_attach]
     base = controller.base_env_config()
     cfg = eval_env_config(base, opts, controller.standing, *conditions[0])
