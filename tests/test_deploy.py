@@ -212,6 +212,18 @@ def test_sim_to_sim_runtime_matches_the_torch_policy_step_by_step(model, rule, t
     assert (rule_matters > 0) == (rule == "hardware")
 
 
+def _clock_lead(env, oc, steps: int) -> tuple[float, list[np.ndarray]]:
+    """Step ``env`` with the ONNX runtime's actions: the largest gap between the runtime's
+    observation and the env's, and each step's gait time less episode time (W,)."""
+    diff, lead = 0.0, []
+    for _ in range(steps):
+        actions, contact = oc.act(env)  # from the raw signals, not env.obs
+        diff = max(diff, float(np.abs(oc.last.obs - env.obs.numpy()).max()))
+        env.step(actions, contact_prob=contact)
+        lead.append(env.buf.gait_time.numpy() - env.buf.ep_time.numpy())
+    return diff, lead
+
+
 def test_sim_to_sim_runtime_follows_the_envs_gait_time_when_a_failed_foot_swings_next(
     model, torch_one_thread
 ):
@@ -223,14 +235,9 @@ def test_sim_to_sim_runtime_follows_the_envs_gait_time_when_a_failed_foot_swings
     assert oc.runtime.failed_foot_swings_next
     set_condition(env, 90.0, 0.6)
     env.reset()
-    diff, ahead = 0.0, 0
-    for _ in range(50):
-        actions, contact = oc.act(env)
-        diff = max(diff, float(np.abs(oc.last.obs - env.obs.numpy()).max()))
-        env.step(actions, contact_prob=contact)
-        ahead += int((env.buf.gait_time.numpy() > env.buf.ep_time.numpy() + 0.1).sum())
+    diff, lead = _clock_lead(env, oc, 50)
     assert diff <= TOL
-    assert ahead > 0  # the rule moved the clock
+    assert sum(int((d > 0.1).sum()) for d in lead) > 0  # the rule moved the clock ahead
 
 
 def test_runtime_gait_rule_needs_the_pads_and_moves_the_clock_to_a_failed_pad(model):
@@ -269,14 +276,9 @@ def test_sim_to_sim_runtime_follows_the_envs_clock_when_swings_wait_for_touchdow
     assert oc.runtime.swing_waits_for_touchdown
     set_condition(env, 0.0, 1.0)  # on the floor, where the untrained policy stands
     env.reset()
-    diff, behind = 0.0, 0
-    for _ in range(150):
-        actions, contact = oc.act(env)
-        diff = max(diff, float(np.abs(oc.last.obs - env.obs.numpy()).max()))
-        env.step(actions, contact_prob=contact)
-        behind += int((env.buf.gait_time.numpy() < env.buf.ep_time.numpy() - 0.01).sum())
+    diff, lead = _clock_lead(env, oc, 150)
     assert diff <= TOL
-    assert behind > 0  # the wait held the clock
+    assert sum(int((d < -0.01).sum()) for d in lead) > 0  # the wait held the clock back
 
 
 def test_runtime_touchdown_wait_needs_the_pads_and_holds_the_clock_for_a_pad_in_the_air(model):
