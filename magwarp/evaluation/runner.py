@@ -453,7 +453,7 @@ class JointNoise(_Diagnostic):
         import torch
 
         actions, *rest = self.inner.act(env)
-        if self._gen is None or self._gen.device != actions.device:
+        if self._gen is None:  # on the device of the first actions (the env's)
             self._gen = torch.Generator(device=actions.device)
             self._gen.manual_seed(self.seed)
         noise = torch.randn((actions.shape[0], 12), generator=self._gen,
