@@ -385,12 +385,11 @@ class ClimbRuntime:
         that state from this step's measurement. A robot that starts an episode keeps 0."""
         if not (self.failed_foot_swings_next or self.swing_waits_for_touchdown):
             return
+        failed = np.zeros((self.num_robots, 4), dtype=bool)  # no jump without the gait rule
         if self.failed_foot_swings_next:
             failed = self._pads(meas, "pad_failed", "failed_foot_swings_next",
                                 "the pads whose attachment failed")  # fmt: skip
-            moved = advance_gait_time_failed(self.gait_time, self.control_dt, failed)
-        else:
-            moved = (self.gait_time + np.float32(self.control_dt)).astype(np.float32)
+        moved = advance_gait_time_failed(self.gait_time, self.control_dt, failed)
         if self.swing_waits_for_touchdown:
             airborne = self._pads(meas, "pad_airborne", "swing_waits_for_touchdown",
                                   "the pads in the air since their lift-off")  # fmt: skip

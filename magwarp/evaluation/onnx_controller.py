@@ -108,14 +108,15 @@ class OnnxController:
         from magwarp.deploy import Measurement, SensorNoise
 
         host = {k: v.cpu().numpy() for k, v in self._views.items()}
-        if self.runtime.failed_foot_swings_next:
+        rt = self.runtime
+        if rt.failed_foot_swings_next or rt.swing_waits_for_touchdown:
             from magwarp.kernels.reference.gait import failed_draw
 
-            # what a hold sensor reports
-            host["pad_failed"] = failed_draw(*(v.cpu().numpy() for v in self._draw))
-        if self.runtime.swing_waits_for_touchdown:
-            # what a touchdown sensor reports
-            host["pad_airborne"] = self._draw[1].cpu().numpy() != 0
+            draw_ok, armed = (v.cpu().numpy() for v in self._draw)
+            if rt.failed_foot_swings_next:
+                host["pad_failed"] = failed_draw(draw_ok, armed)  # what a hold sensor reports
+            if rt.swing_waits_for_touchdown:
+                host["pad_airborne"] = armed != 0  # what a touchdown sensor reports
         starting = self._ep_time.cpu().numpy() == 0.0
         if starting.any():
             self.runtime.reset(starting)

@@ -80,9 +80,10 @@ class NotAvailableError(MagwarpError):
 MAGNET_SOURCES = ("controller", "clock")
 """Values of ``--magnets``: the controller's own magnet commands or the gait clock's."""
 ACTION_MODES = ("mean", "sampled", "sampled-magnets")
-MAX_JOINT_NOISE = 1.0
 """Values of ``--actions``: a policy's mean actions (the evaluation), or samples of its
 training distribution, for all 16 actions or for the 4 magnet commands only (diagnostics)."""
+MAX_JOINT_NOISE = 1.0
+"""The largest ``--joint-noise`` std [action units]."""
 
 
 @dataclass(frozen=True)
