@@ -74,6 +74,8 @@ def test_hold_on_the_wall_keeps_every_episode_at_p1_and_loses_every_one_at_p0(ho
     assert kept["tracking"]["gain"] == {"vx": None, "vy": None, "wz": None}
     assert kept["tracking"]["speed"]["mean"] < 0.02
     assert lost["tracking"]["speed"]["mean"] > 0.1
+    # no foot lifts off past the lift-off height, so no touchdown is counted
+    assert kept["touchdown_tilt"]["count"] == 0 and kept["touchdown_tilt"]["mean_deg"] is None
 
 
 def test_gait_prior_walks_on_the_wall_where_the_hold_stands(tmp_path):
@@ -88,6 +90,20 @@ def test_gait_prior_walks_on_the_wall_where_the_hold_stands(tmp_path):
     assert res["early_termination_rate"] == 0.0
     assert res["tracking"]["speed"]["mean"] > 0.05
     assert min(res["tracking"]["gain"].values()) > 0.1
+
+
+def test_swing_feet_land_more_tilted_on_the_wall_than_on_the_floor(tmp_path):
+    """The touchdown diagnostic sees the passive ankle: on the wall gravity pulls the swing
+    foot's mass, below the ankle, along the surface and the 0.05 N m/rad ankle spring lets
+    it hang, so the gait prior's feet land more tilted than on the floor."""
+    out = tmp_path / "td.json"
+    _main(["eval", "--controller", "gait", "--episodes", "4", "--worlds", "4", "--horizon", "2",
+           "--theta", "0,90", "--p-attach", "1.0", "--json", str(out)])  # fmt: skip
+    floor, wall = (r["touchdown_tilt"] for r in _strict_loads(out.read_text())["results"])
+    # a 1.2 s clock over 2 s: each of 4 feet of 4 worlds lands once or twice
+    assert 16 <= floor["count"] <= 40 and 16 <= wall["count"] <= 40
+    assert wall["mean_deg"] > floor["mean_deg"] + 3.0
+    assert wall["tilted_fraction"] > floor["tilted_fraction"]
 
 
 def test_json_schema_and_config(hold_run):

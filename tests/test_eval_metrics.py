@@ -20,6 +20,7 @@ from magwarp.evaluation.metrics import (
     recovery_rate,
     retention,
     summarize,
+    touchdown_tilt,
     tracking,
     velocity_rmse,
 )
@@ -243,6 +244,35 @@ def test_placement_failures_group_the_episodes_by_failed_start_draws():
     assert "0: 1/2, 1: 1/2, 3: 1/1" in line
 
 
+# --------------------------------------------------------------------------- touchdown tilt
+
+
+def test_touchdown_tilt_pools_the_touchdowns_of_every_episode():
+    rng = np.random.default_rng(3)
+    tilts = [rng.uniform(0.0, 40.0, size=n) for n in (5, 0, 12)]
+    logs = [
+        EpisodeLog.from_steps(
+            dt=0.02, horizon_s=H, velocity=np.zeros((4, 3)), command=(0.1, 0.0, 0.0),
+            swing=np.zeros((4, 4)), attached=np.ones((4, 4)), force_n=np.ones((4, 4)),
+            touchdown_tilts_deg=t,
+        )
+        for t in tilts
+    ]  # fmt: skip
+    pooled = np.concatenate(tilts)
+    td = touchdown_tilt(logs)
+    assert td["count"] == 17 and [lg.touchdowns for lg in logs] == [5, 0, 12]
+    assert td["mean_deg"] == pytest.approx(pooled.mean())  # pooled, not a mean of means
+    assert td["tilted_fraction"] == pytest.approx((pooled > 10.0).mean())
+    assert td["tilted_above_deg"] == 10.0
+    assert touchdown_tilt([logs[1]]) == {"count": 0, "mean_deg": None, "tilted_fraction": None,
+                                         "tilted_above_deg": 10.0}  # fmt: skip
+    res = summarize(logs, p_attach=1.0, theta_deg=90.0, horizon_s=H)
+    assert res["touchdown_tilt"] == td
+    check_schema(_doc([res]))
+    (line,) = diagnostic_lines(_doc([res]))
+    assert f"touchdowns 17, tilt {pooled.mean():.1f}° on average" in line
+
+
 # --------------------------------------------------------------------------- JSON contract
 
 
@@ -273,11 +303,18 @@ def test_schema_check_fails_on_broken_documents():
     with pytest.raises(SchemaError):
         check_schema({**_doc([good]), "extra": 1})
     # a document written before the diagnostics validates; one with half of them does not
-    legacy = {k: v for k, v in good.items() if k not in DIAGNOSTIC_KEYS}
+    legacy = {k: v for k, v in good.items() if k not in (*DIAGNOSTIC_KEYS, "touchdown_tilt")}
     check_schema(_doc([legacy]))
     assert diagnostic_lines(_doc([legacy])) == []
     with pytest.raises(SchemaError):
         check_schema(_doc([{**legacy, "tracking": good["tracking"]}]))
+    with pytest.raises(SchemaError):  # the touchdown tilt without the other diagnostics
+        check_schema(_doc([{**legacy, "touchdown_tilt": good["touchdown_tilt"]}]))
+    # a document of 2026-12-15 to 2026-12-20 has the diagnostics but no touchdown tilt
+    check_schema(_doc([{k: v for k, v in good.items() if k != "touchdown_tilt"}]))
+    with pytest.raises(SchemaError):  # a percentage where a fraction belongs
+        check_schema(_doc([{**good, "touchdown_tilt": {**good["touchdown_tilt"],
+                                                        "tilted_fraction": 40.0}}]))  # fmt: skip
     bad_groups = {**good["placement_failures"], "0": {"episodes": 0, "early_terminated": 0}}
     with pytest.raises(SchemaError):  # the groups no longer add up to the episodes
         check_schema(_doc([{**good, "placement_failures": bad_groups}]))

@@ -26,7 +26,11 @@ Two diagnostics beside the paper's metrics (not in its Table I):
   goes where it is told on average, 0 when it ignores the command (an RMSE alone cannot
   tell a slow walk from standing still);
 - early termination by failed placement draws: episodes grouped by how many feet failed
-  their draw at the episode start (DESIGN.md section 3), with how many of each ended early.
+  their draw at the episode start (DESIGN.md section 3), with how many of each ended early;
+- touchdown tilt: over the episodes' touchdowns (the adhesion model's, after a lift-off
+  past the lift-off height), the foot face's tilt from the surface at the end of the
+  touchdown's control step, pooled: its mean [deg] and the fraction of touchdowns tilted
+  more than ``TILTED_TOUCHDOWN_DEG``. A tilted face holds a fraction of the EPM's force.
 """
 
 from __future__ import annotations
@@ -53,6 +57,9 @@ VELOCITY_AXES: tuple[str, ...] = ("vx", "vy", "wz")
 
 NUM_FEET = len(LEG_NAMES)
 
+TILTED_TOUCHDOWN_DEG = 10.0
+"""[deg] a touchdown tilted more than this counts as tilted (the touchdown diagnostic)."""
+
 
 @dataclass(frozen=True)
 class EpisodeLog:
@@ -71,6 +78,9 @@ class EpisodeLog:
             episode start are at 0.
         command: the episode's command (vx, vy, wz).
         vel_sum: sum over the velocity samples of [vx, vy, wz].
+        touchdowns: the episode's touchdowns (after a lift-off past the lift-off height).
+        touchdown_tilt_sum: sum of their face tilts [deg].
+        tilted_touchdowns: of those, touchdowns tilted more than ``TILTED_TOUCHDOWN_DEG``.
     """
 
     length_s: float
@@ -83,6 +93,9 @@ class EpisodeLog:
     failure_times: tuple[float, ...] = field(default_factory=tuple)
     command: tuple[float, float, float] = (0.0, 0.0, 0.0)
     vel_sum: tuple[float, float, float] = (0.0, 0.0, 0.0)
+    touchdowns: int = 0
+    touchdown_tilt_sum: float = 0.0
+    tilted_touchdowns: int = 0
 
     def __post_init__(self) -> None:
         if self.termination is not None and self.termination not in TERMINATIONS:
@@ -101,12 +114,15 @@ class EpisodeLog:
         force_n: np.ndarray,
         failure_times: Iterable[float] = (),
         termination: str | None = None,
+        touchdown_tilts_deg: Iterable[float] = (),
     ) -> EpisodeLog:
         """Build a log from per-step samples (one row per control step of ``dt`` s).
 
         ``velocity`` (S, 3) [vx, vy, wz] samples, ``command`` (3,), ``swing`` /
-        ``attached`` (T, 4) flags, ``force_n`` (T, 4) [N]; the episode length is T dt.
+        ``attached`` (T, 4) flags, ``force_n`` (T, 4) [N]; the episode length is T dt;
+        ``touchdown_tilts_deg``: the face tilt [deg] of every touchdown.
         """
+        tilts = np.asarray(list(touchdown_tilts_deg), dtype=np.float64)
         v = np.asarray(velocity, dtype=np.float64).reshape(-1, 3)
         err = v - np.asarray(command, dtype=np.float64).reshape(1, 3)
         swing = np.asarray(swing).reshape(-1, 4)
@@ -124,6 +140,9 @@ class EpisodeLog:
             failure_times=tuple(sorted(float(t) for t in failure_times)),
             command=tuple(float(c) for c in np.asarray(command, dtype=np.float64).reshape(3)),
             vel_sum=tuple(float(x) for x in v.sum(axis=0)),
+            touchdowns=int(tilts.size),
+            touchdown_tilt_sum=float(tilts.sum()),
+            tilted_touchdowns=int((tilts > TILTED_TOUCHDOWN_DEG).sum()),
         )
 
 
@@ -245,6 +264,20 @@ def by_placement_failures(logs: Sequence[EpisodeLog]) -> dict[str, dict[str, int
     return out
 
 
+def touchdown_tilt(logs: Sequence[EpisodeLog]) -> dict:
+    """{"count", "mean_deg", "tilted_fraction", "tilted_above_deg"} pooled over the
+    episodes' touchdowns (mean and fraction None without a touchdown)."""
+    n = sum(lg.touchdowns for lg in logs)
+    total = sum(lg.touchdown_tilt_sum for lg in logs)
+    tilted = sum(lg.tilted_touchdowns for lg in logs)
+    return {
+        "count": n,
+        "mean_deg": finite_or_none(total / n) if n else None,
+        "tilted_fraction": (tilted / n) if n else None,
+        "tilted_above_deg": TILTED_TOUCHDOWN_DEG,
+    }
+
+
 def dt_key(dt_window: float) -> str:
     """JSON key of a recovery window: 1.2 -> "1.2"."""
     return f"{dt_window:g}"
@@ -280,12 +313,14 @@ def summarize(
         "adhesion_failures": sum(len(lg.failure_times) for lg in logs),
         "tracking": tracking(logs),
         "placement_failures": by_placement_failures(logs),
+        "touchdown_tilt": touchdown_tilt(logs),
     }
 
 
 __all__ = [
     "RECOVERY_DT",
     "TERMINATIONS",
+    "TILTED_TOUCHDOWN_DEG",
     "TIME_EPS",
     "VELOCITY_AXES",
     "EpisodeLog",
@@ -302,6 +337,7 @@ __all__ = [
     "recovery_rate",
     "retention",
     "summarize",
+    "touchdown_tilt",
     "tracking",
     "velocity_rmse",
 ]

@@ -43,8 +43,10 @@ DIAGNOSTIC_KEYS = ("tracking", "placement_failures")
 RESULT_KEYS = (
     "p_attach", "theta_deg", "episodes", "horizon_s", "vel_rmse", "early_termination_rate",
     "terminations", "avg_walking_time", "retention", "recovery_rate", "adhesion_failures",
-    *DIAGNOSTIC_KEYS,
+    *DIAGNOSTIC_KEYS, "touchdown_tilt",
 )  # fmt: skip
+"""``touchdown_tilt`` came on 2026-12-21: documents with the other diagnostics may lack it."""
+TOUCHDOWN_TILT_KEYS = ("count", "mean_deg", "tilted_fraction", "tilted_above_deg")
 TRACKING_KEYS = ("gain", "speed", "command_speed")
 PLACEMENT_GROUP_KEYS = ("episodes", "early_terminated")
 MEAN_STD_KEYS = ("mean", "std")
@@ -141,21 +143,31 @@ def _check_diagnostics(r: dict[str, Any], where: str) -> None:
             raise SchemaError(f"{where}.placement_failures.{n}: not a pair of counts")
     if sum(g["episodes"] for g in groups.values()) != r["episodes"]:
         raise SchemaError(f"{where}.placement_failures: groups do not add up to the episodes")
+    if "touchdown_tilt" in r:
+        td = r["touchdown_tilt"]
+        _keys(td, TOUCHDOWN_TILT_KEYS, f"{where}.touchdown_tilt")
+        ok = _count(td["count"]) and _is_num(td["mean_deg"]) and _is_rate(td["tilted_fraction"])
+        if not (ok and _is_num(td["tilted_above_deg"]) and td["tilted_above_deg"] is not None):
+            raise SchemaError(f"{where}.touchdown_tilt: not a count, a mean, a fraction and a "
+                              "threshold")  # fmt: skip
 
 
 def check_schema(doc: Any) -> None:
     """Raise SchemaError unless ``doc`` follows the evaluation JSON contract exactly (a
-    document written before the diagnostics existed may lack all of DIAGNOSTIC_KEYS)."""
+    document written before the diagnostics existed may lack all of DIAGNOSTIC_KEYS and
+    ``touchdown_tilt``, one written before 2026-12-21 ``touchdown_tilt`` alone)."""
     _keys(doc, TOP_KEYS, "document")
     if not isinstance(doc["results"], list):
         raise SchemaError("results: expected a list")
-    legacy = tuple(k for k in RESULT_KEYS if k not in DIAGNOSTIC_KEYS)
+    later = RESULT_KEYS[-1:]  # touchdown_tilt
+    legacy = tuple(k for k in RESULT_KEYS if k not in (*DIAGNOSTIC_KEYS, *later))
     for i, r in enumerate(doc["results"]):
         where = f"results[{i}]"
-        if isinstance(r, dict) and not any(k in r for k in DIAGNOSTIC_KEYS):
+        if isinstance(r, dict) and not any(k in r for k in (*DIAGNOSTIC_KEYS, *later)):
             _keys(r, legacy, where)
         else:
-            _keys(r, RESULT_KEYS, where)
+            keys = RESULT_KEYS if isinstance(r, dict) and later[0] in r else RESULT_KEYS[:-1]
+            _keys(r, keys, where)
             _check_diagnostics(r, where)
         for k in ("vel_rmse", "avg_walking_time", "retention"):
             _keys(r[k], MEAN_STD_KEYS, f"{where}.{k}")
@@ -240,12 +252,19 @@ def diagnostic_lines(doc: dict[str, Any]) -> list[str]:
             for n, g in r["placement_failures"].items()
             if g["episodes"]
         )
-        lines.append(
+        line = (
             f"p_attach {float(r['p_attach'])}, θ {r['theta_deg']:g}°: tracking gain {gain}; "
             f"speed {_num(tr['speed']['mean'], 3)} m/s for commands of "
             f"{_num(tr['command_speed']['mean'], 3)} m/s; early terminated / episodes by "
             f"failed placement draws {groups}"
         )
+        td = r.get("touchdown_tilt")  # absent in files before 2026-12-21
+        if td is not None and td["count"]:
+            line += (
+                f"; touchdowns {td['count']}, tilt {_num(td['mean_deg'], 1)}° on average, "
+                f"{_num(100.0 * td['tilted_fraction'], 0)} % over {td['tilted_above_deg']:g}°"
+            )
+        lines.append(line)
     return lines
 
 

@@ -55,7 +55,7 @@ from magwarp.config import (
     to_dict,
 )
 from magwarp.errors import ConfigError, DeviceError, MagwarpError
-from magwarp.evaluation.metrics import EpisodeLog, summarize
+from magwarp.evaluation.metrics import TILTED_TOUCHDOWN_DEG, EpisodeLog, summarize
 
 MAX_DEFAULT_WORLDS = 64
 STOP_CHECK_EVERY = 10
@@ -581,9 +581,11 @@ def run_batch(env, controller: Controller, take: int, trace=None, record=None) -
     swing = t(env.buf.swing)
     ad = env.adhesion
     attached, force, failed = t(ad.attached), t(ad.force_n), t(ad.failed_count)
+    armed, tilt = t(ad.armed), t(ad.tilt)
     with torch.inference_mode():
         command = t(env.buf.command).clone()
         failed_prev = failed.clone()
+        armed_prev = armed.clone()
         placement = failed.sum(1).to(torch.int64)
         active = torch.ones(W, dtype=torch.bool, device=dev)
         sq_sum = torch.zeros(W, dtype=torch.float64, device=dev)
@@ -595,6 +597,9 @@ def run_batch(env, controller: Controller, take: int, trace=None, record=None) -
         end_step = torch.full((W,), T, dtype=torch.int64, device=dev)
         outcome = torch.zeros(W, dtype=torch.int64, device=dev)  # 0 horizon, 1 fell, 2 stuck
         zero64 = torch.zeros((), dtype=torch.float64, device=dev)
+        n_td = torch.zeros(W, dtype=torch.int64, device=dev)
+        n_tilted = torch.zeros(W, dtype=torch.int64, device=dev)
+        td_tilt = torch.zeros(W, dtype=torch.float64, device=dev)
         for k in range(T):
             actions, contact_prob, *rest = controller.act(env)
             env.step(actions, contact_prob=contact_prob, feedforward=rest[0] if rest else None)
@@ -615,6 +620,13 @@ def run_batch(env, controller: Controller, take: int, trace=None, record=None) -
             n_vel += live.to(torch.int64)
             fails[k] = torch.where(live, (failed - failed_prev).clamp(min=0).sum(1), 0)
             failed_prev.copy_(failed)
+            # a touchdown clears `armed` (set at the lift-off past the lift-off height)
+            td = live[:, None] & (armed_prev != 0) & (armed == 0)
+            td_deg = torch.rad2deg(tilt).to(torch.float64)
+            n_td += td.sum(1)
+            n_tilted += (td & (td_deg > TILTED_TOUCHDOWN_DEG)).sum(1)
+            td_tilt += torch.where(td, td_deg, zero64).sum(1)
+            armed_prev.copy_(armed)
             ended = active & done
             end_step = torch.where(ended, k + 1, end_step)
             outcome = torch.where(ended & (env.fell != 0), 1, outcome)
@@ -625,7 +637,7 @@ def run_batch(env, controller: Controller, take: int, trace=None, record=None) -
         host = {name: v.cpu().numpy() for name, v in (
             ("sq", sq_sum), ("vs", vel_sum), ("cmd", command), ("nv", n_vel), ("ns", n_stance),
             ("nk", n_kept), ("fails", fails), ("end", end_step), ("out", outcome),
-            ("place", placement))}  # fmt: skip
+            ("place", placement), ("ntd", n_td), ("ntl", n_tilted), ("tdt", td_tilt))}  # fmt: skip
     logs = []
     names = {0: None, 1: "fell", 2: "stuck"}
     if trace is not None:
@@ -650,6 +662,9 @@ def run_batch(env, controller: Controller, take: int, trace=None, record=None) -
                 failure_times=tuple(times),
                 command=tuple(float(c) for c in host["cmd"][w]),
                 vel_sum=tuple(float(x) for x in host["vs"][w]),
+                touchdowns=int(host["ntd"][w]),
+                touchdown_tilt_sum=float(host["tdt"][w]),
+                tilted_touchdowns=int(host["ntl"][w]),
             )
         )
     return logs
