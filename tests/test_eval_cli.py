@@ -93,9 +93,9 @@ def test_gait_prior_walks_on_the_wall_where_the_hold_stands(tmp_path):
 
 
 def test_swing_feet_land_more_tilted_on_the_wall_than_on_the_floor(tmp_path):
-    """The touchdown diagnostic sees the passive ankle: on the wall gravity pulls the swing
-    foot's mass, below the ankle, along the surface and the 0.05 N m/rad ankle spring lets
-    it hang, so the gait prior's feet land more tilted than on the floor."""
+    """The touchdown diagnostic sees the passive ankle: the swing leaves the gait prior's
+    feet tilted on the floor as well, and on the wall gravity pulls the foot's mass, below
+    the ankle, along the surface, where the 0.05 N m/rad spring lets it hang further."""
     out = tmp_path / "td.json"
     _main(["eval", "--controller", "gait", "--episodes", "4", "--worlds", "4", "--horizon", "2",
            "--theta", "0,90", "--p-attach", "1.0", "--json", str(out)])  # fmt: skip
