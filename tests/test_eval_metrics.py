@@ -26,6 +26,7 @@ from magwarp.evaluation.metrics import (
 )
 from magwarp.evaluation.report import (
     DIAGNOSTIC_KEYS,
+    LATE_DIAGNOSTIC_KEYS,
     SchemaError,
     check_schema,
     diagnostic_lines,
@@ -303,7 +304,7 @@ def test_schema_check_fails_on_broken_documents():
     with pytest.raises(SchemaError):
         check_schema({**_doc([good]), "extra": 1})
     # a document written before the diagnostics validates; one with half of them does not
-    legacy = {k: v for k, v in good.items() if k not in (*DIAGNOSTIC_KEYS, "touchdown_tilt")}
+    legacy = {k: v for k, v in good.items() if k not in (*DIAGNOSTIC_KEYS, *LATE_DIAGNOSTIC_KEYS)}
     check_schema(_doc([legacy]))
     assert diagnostic_lines(_doc([legacy])) == []
     with pytest.raises(SchemaError):
@@ -311,7 +312,7 @@ def test_schema_check_fails_on_broken_documents():
     with pytest.raises(SchemaError):  # the touchdown tilt without the other diagnostics
         check_schema(_doc([{**legacy, "touchdown_tilt": good["touchdown_tilt"]}]))
     # a document of 2026-12-15 to 2026-12-20 has the diagnostics but no touchdown tilt
-    check_schema(_doc([{k: v for k, v in good.items() if k != "touchdown_tilt"}]))
+    check_schema(_doc([{k: v for k, v in good.items() if k not in LATE_DIAGNOSTIC_KEYS}]))
     with pytest.raises(SchemaError):  # a percentage where a fraction belongs
         check_schema(_doc([{**good, "touchdown_tilt": {**good["touchdown_tilt"],
                                                         "tilted_fraction": 40.0}}]))  # fmt: skip

@@ -19,7 +19,7 @@ Definitions (docs/evaluation.md states them with the edge cases):
   t_f <= T_hor - dT, the fraction after which the episode runs more than dT further
   without a termination; None when no failure is counted for that dT.
 
-Two diagnostics beside the paper's metrics (not in its Table I):
+Three diagnostics beside the paper's metrics (not in its Table I):
 
 - tracking gain of vx, vy, wz: the least-squares slope through the origin of the
   episodes' mean velocity on their command, sum(c v_mean) / sum(c^2): 1 when the robot

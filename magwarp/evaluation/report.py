@@ -40,12 +40,13 @@ from magwarp.evaluation.metrics import (
 TOP_KEYS = ("label", "controller", "seed", "config", "results")
 DIAGNOSTIC_KEYS = ("tracking", "placement_failures")
 """Result keys beside the paper's metrics; documents written before 2026-12-15 lack them."""
+LATE_DIAGNOSTIC_KEYS = ("touchdown_tilt",)
+"""Result keys added on 2026-12-21; documents with DIAGNOSTIC_KEYS may lack them."""
 RESULT_KEYS = (
     "p_attach", "theta_deg", "episodes", "horizon_s", "vel_rmse", "early_termination_rate",
     "terminations", "avg_walking_time", "retention", "recovery_rate", "adhesion_failures",
-    *DIAGNOSTIC_KEYS, "touchdown_tilt",
+    *DIAGNOSTIC_KEYS, *LATE_DIAGNOSTIC_KEYS,
 )  # fmt: skip
-"""``touchdown_tilt`` came on 2026-12-21: documents with the other diagnostics may lack it."""
 TOUCHDOWN_TILT_KEYS = ("count", "mean_deg", "tilted_fraction", "tilted_above_deg")
 TRACKING_KEYS = ("gain", "speed", "command_speed")
 PLACEMENT_GROUP_KEYS = ("episodes", "early_terminated")
@@ -155,19 +156,20 @@ def _check_diagnostics(r: dict[str, Any], where: str) -> None:
 def check_schema(doc: Any) -> None:
     """Raise SchemaError unless ``doc`` follows the evaluation JSON contract exactly (a
     document written before the diagnostics existed may lack all of DIAGNOSTIC_KEYS and
-    ``touchdown_tilt``, one written before 2026-12-21 ``touchdown_tilt`` alone)."""
+    LATE_DIAGNOSTIC_KEYS, one written before 2026-12-21 LATE_DIAGNOSTIC_KEYS alone)."""
     _keys(doc, TOP_KEYS, "document")
     if not isinstance(doc["results"], list):
         raise SchemaError("results: expected a list")
-    later = RESULT_KEYS[-1:]  # touchdown_tilt
-    legacy = tuple(k for k in RESULT_KEYS if k not in (*DIAGNOSTIC_KEYS, *later))
+    optional = (*DIAGNOSTIC_KEYS, *LATE_DIAGNOSTIC_KEYS)
+    legacy = tuple(k for k in RESULT_KEYS if k not in optional)
+    before_late = tuple(k for k in RESULT_KEYS if k not in LATE_DIAGNOSTIC_KEYS)
     for i, r in enumerate(doc["results"]):
         where = f"results[{i}]"
-        if isinstance(r, dict) and not any(k in r for k in (*DIAGNOSTIC_KEYS, *later)):
+        if isinstance(r, dict) and not any(k in r for k in optional):
             _keys(r, legacy, where)
         else:
-            keys = RESULT_KEYS if isinstance(r, dict) and later[0] in r else RESULT_KEYS[:-1]
-            _keys(r, keys, where)
+            late = isinstance(r, dict) and any(k in r for k in LATE_DIAGNOSTIC_KEYS)
+            _keys(r, RESULT_KEYS if late else before_late, where)
             _check_diagnostics(r, where)
         for k in ("vel_rmse", "avg_walking_time", "retention"):
             _keys(r[k], MEAN_STD_KEYS, f"{where}.{k}")
@@ -330,6 +332,7 @@ def write_markdown(docs: Sequence[dict[str, Any]], path: str | os.PathLike) -> P
 
 __all__ = [
     "DIAGNOSTIC_KEYS",
+    "LATE_DIAGNOSTIC_KEYS",
     "RESULT_KEYS",
     "TOP_KEYS",
     "OutputError",
