@@ -600,6 +600,7 @@ def run_batch(env, controller: Controller, take: int, trace=None, record=None) -
         n_td = torch.zeros(W, dtype=torch.int64, device=dev)
         n_tilted = torch.zeros(W, dtype=torch.int64, device=dev)
         td_tilt = torch.zeros(W, dtype=torch.float64, device=dev)
+        tilted_rad = math.radians(TILTED_TOUCHDOWN_DEG)
         for k in range(T):
             actions, contact_prob, *rest = controller.act(env)
             env.step(actions, contact_prob=contact_prob, feedforward=rest[0] if rest else None)
@@ -622,10 +623,9 @@ def run_batch(env, controller: Controller, take: int, trace=None, record=None) -
             failed_prev.copy_(failed)
             # a touchdown clears `armed` (set at the lift-off past the lift-off height)
             td = live[:, None] & (armed_prev != 0) & (armed == 0)
-            td_deg = torch.rad2deg(tilt).to(torch.float64)
             n_td += td.sum(1)
-            n_tilted += (td & (td_deg > TILTED_TOUCHDOWN_DEG)).sum(1)
-            td_tilt += torch.where(td, td_deg, zero64).sum(1)
+            n_tilted += (td & (tilt > tilted_rad)).sum(1)
+            td_tilt += torch.where(td, tilt, 0.0).sum(1, dtype=torch.float64)  # [rad]
             armed_prev.copy_(armed)
             ended = active & done
             end_step = torch.where(ended, k + 1, end_step)
@@ -663,7 +663,7 @@ def run_batch(env, controller: Controller, take: int, trace=None, record=None) -
                 command=tuple(float(c) for c in host["cmd"][w]),
                 vel_sum=tuple(float(x) for x in host["vs"][w]),
                 touchdowns=int(host["ntd"][w]),
-                touchdown_tilt_sum=float(host["tdt"][w]),
+                touchdown_tilt_sum=math.degrees(float(host["tdt"][w])),
                 tilted_touchdowns=int(host["ntl"][w]),
             )
         )
