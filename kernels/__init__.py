@@ -36,6 +36,7 @@ _EXPORTS: dict[str, str] = {
     "CurriculumSchedule": "reference.curriculum",
     "theta_schedule": "reference.curriculum",
     "prob_attach_schedule": "reference.curriculum",
+    "draw_prob_attach_ref": "reference.curriculum",
     "kappa_schedule": "reference.curriculum",
     "gravity_vector": "reference.curriculum",
     # Warp kernels and their launch wrappers
@@ -51,6 +52,7 @@ _EXPORTS: dict[str, str] = {
     "rim_poses_wp": "adhesion",
     "scale_points_wp": "adhesion",
     "broadcast_scalar": "curriculum",
+    "draw_prob_attach": "curriculum",
     "seed_rng": "random",
     "uniform_fill": "random",
     "seed_rng_ref": "random",

@@ -13,7 +13,7 @@ import warp as wp
 
 from .reference.curriculum import CurriculumSchedule
 
-__all__ = ["broadcast_scalar", "curriculum_values", "gravity_from_theta"]
+__all__ = ["broadcast_scalar", "curriculum_values", "draw_prob_attach", "gravity_from_theta"]
 
 
 @wp.kernel
@@ -138,3 +138,36 @@ def broadcast_scalar(src: wp.array, dst: wp.array) -> None:
     """Copy ``src[0]`` into every element of ``dst`` (both float32 or both int32, 1-D)."""
     kernel = _broadcast_int_kernel if src.dtype == wp.int32 else _broadcast_float_kernel
     wp.launch(kernel, dim=dst.shape[0], inputs=[src], outputs=[dst], device=dst.device)
+
+
+@wp.kernel
+def _draw_prob_attach_kernel(
+    mask: wp.array(dtype=wp.int32),
+    uniforms: wp.array(dtype=float),
+    bounds: wp.array(dtype=float),
+    prob_attach: wp.array(dtype=float),
+):
+    w = wp.tid()
+    if mask[w] != 0:
+        low = bounds[0]
+        prob_attach[w] = low + (bounds[1] - low) * uniforms[w]
+
+
+def draw_prob_attach(
+    mask: wp.array, uniforms: wp.array, bounds: wp.array, prob_attach: wp.array
+) -> None:
+    """Draw each flagged world's Prob_attach uniformly between ``bounds[0]`` and ``bounds[1]``.
+
+    ``mask``: int32 (W,), nonzero = draw (a reset); ``uniforms``: float32 (W,) in [0, 1);
+    ``bounds``: float32 (2,) on the device, so that a captured graph sees them change;
+    ``prob_attach``: float32 (W,), written where flagged and left alone elsewhere. Equal
+    bounds pin every drawn world to that value. NumPy twin:
+    :func:`magwarp.kernels.reference.curriculum.draw_prob_attach_ref`.
+    """
+    wp.launch(
+        _draw_prob_attach_kernel,
+        dim=prob_attach.shape[0],
+        inputs=[mask, uniforms, bounds],
+        outputs=[prob_attach],
+        device=prob_attach.device,
+    )

@@ -342,6 +342,12 @@ class EnvConfig:
     """Fixed gravity rotation [deg]; None = driven by the curriculum."""
     p_attach: float | None = None
     """Fixed Prob_attach; None = driven by the curriculum."""
+    p_attach_range: tuple[float, float] | None = None
+    """Training: `(low, high)` to draw each episode's Prob_attach uniformly in [low, high]
+    at its reset, per world, in place of `p_attach` and the curriculum's value, from the
+    curriculum's Prob_attach phase on (`curriculum.p_start`) while `curriculum.probabilistic`
+    is on. A policy then meets sound steel and frequent failures in one batch. None = off;
+    magwarp eval always turns it off."""
     sim: SimConfig = field(default_factory=SimConfig)
     adhesion: AdhesionSettings = field(default_factory=AdhesionSettings)
     commands: CommandSettings = field(default_factory=CommandSettings)

@@ -88,6 +88,11 @@ def resolve_backend(name: str, device: str) -> str:
     return name
 
 
+def _prob_attach_seed(seed: int) -> int:
+    """Seed of the per-world Prob_attach stream (env.p_attach_range), apart from the env's."""
+    return (int(seed) + 0x51ED27) & 0x7FFFFFFF
+
+
 def _choice(table: dict[str, int], value: str, key: str) -> int:
     if value not in table:
         raise ConfigError(f"{key} must be one of {', '.join(table)}, got {value!r}")
@@ -316,6 +321,15 @@ class ClimbEnv:
             self._forced = wp.array(forced, dtype=wp.int32)
             self._magnet_on = wp.ones((W, 4), dtype=wp.float32)
             self._every_world = wp.ones(W, dtype=wp.int32)
+            # fixed at construction: the per-world draw is part of the step's captured graph
+            self._draws_prob_attach = cfg.p_attach_range is not None
+            if self._draws_prob_attach:
+                self._p_bounds = wp.zeros(2, dtype=wp.float32)
+                self._p_uniform = wp.zeros((W, 1), dtype=wp.float32)
+                self._p_uniform_flat = self._p_uniform.reshape((W,))
+                # its own stream, so that the other draws stay as they are without the range
+                self._p_rng = wp.zeros(W, dtype=wp.uint32)
+                krng.seed_rng(_prob_attach_seed(cfg.seed), self._p_rng)
         self._graphs: dict[tuple[int, int], object] = {}
         self._theta_applied: float | None = None
         self._torch_views()
@@ -336,6 +350,13 @@ class ClimbEnv:
             raise ConfigError("sim.decimation must be >= 1")
         if cfg.p_attach is not None and not 0.0 <= cfg.p_attach <= 1.0:
             raise ConfigError(f"p_attach must be in [0, 1], got {cfg.p_attach}")
+        if cfg.p_attach_range is not None:
+            low, high = cfg.p_attach_range
+            if not 0.0 <= low <= high <= 1.0:
+                raise ConfigError(
+                    f"p_attach_range must be (low, high) with 0 <= low <= high <= 1, "
+                    f"got {cfg.p_attach_range}"
+                )
 
     @staticmethod
     def _schedule(cfg: EnvConfig) -> CurriculumSchedule:
@@ -454,7 +475,13 @@ class ClimbEnv:
         if self.cfg.p_attach is not None:
             b.sched_p.fill_(float(self.cfg.p_attach))
         kcur.broadcast_scalar(b.sched_theta, b.theta)
-        kcur.broadcast_scalar(b.sched_p, b.prob_attach)
+        if self._draws_prob_attach and self._prob_attach_range_active(iteration):
+            # worlds keep the value drawn at their last reset
+            self._p_bounds.assign(np.asarray(self.cfg.p_attach_range, dtype=np.float32))
+        else:
+            kcur.broadcast_scalar(b.sched_p, b.prob_attach)
+            if self._draws_prob_attach:
+                kcur.broadcast_scalar(b.sched_p, self._p_bounds)
         kcur.broadcast_scalar(b.sched_adhesion_on, b.adhesion_on)
         # Gravity is a model property: rewrite it (outside any graph) only when theta moves.
         theta = (
@@ -474,8 +501,20 @@ class ClimbEnv:
     def theta(self) -> float:
         return float(self._theta_applied or 0.0)
 
+    def _prob_attach_range_active(self, iteration: int) -> bool:
+        c = self.cfg.curriculum
+        return (
+            self.cfg.p_attach_range is not None
+            and c.probabilistic
+            and int(iteration) >= c.p_start
+        )
+
     @property
     def p_attach(self) -> float:
+        """Prob_attach of the current iteration (with ``p_attach_range``, its midpoint)."""
+        if self._draws_prob_attach and self._prob_attach_range_active(self.iteration):
+            low, high = self.cfg.p_attach_range
+            return 0.5 * (float(low) + float(high))
         if self.cfg.p_attach is not None:
             return float(self.cfg.p_attach)
         return float(prob_attach_schedule(self.iteration, self.schedule))
@@ -502,11 +541,15 @@ class ClimbEnv:
             self.cfg,
             theta_deg=None if theta_deg is None else float(theta_deg),
             p_attach=None if p_attach is None else float(p_attach),
+            # a pinned Prob_attach is every world's
+            p_attach_range=self.cfg.p_attach_range if p_attach is None else None,
             seed=self.cfg.seed if seed is None else int(seed),
         )
         self.set_iteration(self.iteration)
         if seed is not None:
             krng.seed_rng(int(seed), self.buf.rng)
+            if self._draws_prob_attach:
+                krng.seed_rng(_prob_attach_seed(int(seed)), self._p_rng)
 
     def reset(self) -> torch.Tensor:
         """Reset every world; returns the observation tensor."""
@@ -529,6 +572,10 @@ class ClimbEnv:
         )  # fmt: skip
         newton.eval_fk(self.model, self.state_0.joint_q, self.state_0.joint_qd, self.state_0,
                        mask=b.fk_mask)  # fmt: skip
+        if self._draws_prob_attach:
+            krng.uniform_fill(self._p_rng, self._p_uniform)
+            kcur.draw_prob_attach(b.reset_mask, self._p_uniform_flat, self._p_bounds,
+                                  b.prob_attach)  # fmt: skip
         krng.uniform_fill(b.rng, b.u_adhesion)
         kadh.adhesion_reset(self.adhesion, b.reset_mask, b.u_adhesion, b.prob_attach)
         kcmd.sample_commands(b.u_reset[:, DOMAIN_UNIFORMS:], b.reset_mask, self.command_ranges,

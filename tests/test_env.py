@@ -671,3 +671,54 @@ def test_swing_stride_out_of_range_is_a_config_error():
 def test_swing_lift_out_of_range_is_a_config_error():
     with pytest.raises(ConfigError, match="swing_lift"):
         SimConfig(swing_lift=0.2)
+
+
+def _wall_curriculum(**kw):
+    from magwarp.config import CurriculumSettings
+
+    return CurriculumSettings(flat_end=0, theta_ramp=1, p_start=10, p_ramp=1, **kw)
+
+
+def test_prob_attach_range_draws_each_world_its_own_probability_and_its_failures_follow():
+    env = make_env(64, theta_deg=0.0, p_attach_range=(0.0, 1.0), curriculum=_wall_curriculum())
+    assert (env.buf.prob_attach.numpy() == 1.0).all()  # before p_start: the schedule's
+    env.set_iteration(10)
+    env.reset()
+    p = env.buf.prob_attach.numpy().copy()
+    assert ((p >= 0.0) & (p <= 1.0)).all() and len(np.unique(p)) > 50
+    assert env.p_attach == pytest.approx(0.5)
+    run(env, hold_actions(env, 1.0), 0.2)
+    failed = env.adhesion.failed_count.numpy().sum(axis=1)
+    # four draws per world at the reset: the unlikely worlds fail far more often
+    assert failed[p < 0.25].mean() > 2.0 and failed[p > 0.75].mean() < 1.0
+    env.set_iteration(11)  # a new iteration keeps each world's draw until its reset
+    np.testing.assert_array_equal(env.buf.prob_attach.numpy(), p)
+
+
+def test_prob_attach_range_is_off_without_probabilistic_adhesion_and_when_pinned():
+    def env_at(iteration, **kw):
+        cfg = EnvConfig(
+            num_worlds=16, theta_deg=0.0, p_attach_range=(0.0, 0.5),
+            commands=CommandSettings(standing_fraction=1.0),
+            randomization=RandomizationSettings(enabled=False), curriculum=_wall_curriculum(**kw),
+        )  # fmt: skip
+        return ClimbEnv(cfg, iteration=iteration)
+
+    assert (env_at(20, probabilistic=False).buf.prob_attach.numpy() == 1.0).all()
+    env = env_at(20)
+    assert env.buf.prob_attach.numpy().max() <= 0.5
+    env.set_conditions(p_attach=0.85, seed=3)  # what magwarp eval does
+    env.reset()
+    np.testing.assert_allclose(env.buf.prob_attach.numpy(), 0.85, atol=1e-7)
+    assert env.p_attach == pytest.approx(0.85)
+
+
+def test_evaluation_turns_the_prob_attach_range_off_and_bad_ranges_are_config_errors():
+    from magwarp.evaluation.runner import EvalOptions, eval_env_config
+
+    trained = dataclasses.replace(EnvConfig(), p_attach_range=(0.7, 1.0))
+    cfg = eval_env_config(trained, EvalOptions(episodes=2), False, 90.0, 1.0)
+    assert cfg.p_attach_range is None
+    for bad in ((0.9, 0.8), (-0.1, 0.5), (0.5, 1.2)):
+        with pytest.raises(ConfigError, match="p_attach_range"):
+            make_env(1, p_attach_range=bad)

@@ -9,11 +9,17 @@ import os
 import numpy as np
 import pytest
 import warp as wp
-from magwarp.kernels.curriculum import broadcast_scalar, curriculum_values, gravity_from_theta
+from magwarp.kernels.curriculum import (
+    broadcast_scalar,
+    curriculum_values,
+    draw_prob_attach,
+    gravity_from_theta,
+)
 from magwarp.kernels.reference.curriculum import (
     CurriculumSchedule,
     adhesion_enabled,
     curriculum_phase,
+    draw_prob_attach_ref,
     gravity_vector,
     kappa_schedule,
     prob_attach_schedule,
@@ -150,3 +156,37 @@ def test_flat_adhesion_turns_only_the_forces_on_in_phase_1():
         np.testing.assert_allclose(f(t, flat), f(t, S))
     assert curriculum_phase(t, flat).tolist() == curriculum_phase(t, S).tolist()
     assert Values()(0, flat)[3] == 1 and Values()(0, S)[3] == 0
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_draw_prob_attach_matches_twin_on_random_inputs(seed):
+    rng = np.random.default_rng(seed)
+    w = 257
+    mask = (rng.random(w) < 0.4).astype(np.int32)
+    u = rng.random(w).astype(np.float32)
+    low, high = sorted(rng.random(2).astype(np.float32))
+    before = rng.random(w).astype(np.float32)
+    out = wp.array(before, dtype=float, device=DEV)
+    draw_prob_attach(
+        wp.array(mask, dtype=wp.int32, device=DEV),
+        wp.array(u, dtype=float, device=DEV),
+        wp.array([low, high], dtype=float, device=DEV),
+        out,
+    )
+    want = draw_prob_attach_ref(mask, u, low, high, before)
+    np.testing.assert_allclose(out.numpy(), want, rtol=0, atol=1e-7)
+    got = out.numpy()
+    np.testing.assert_array_equal(got[mask == 0], before[mask == 0])  # untouched
+    assert ((got[mask != 0] >= low) & (got[mask != 0] <= high)).all()
+
+
+def test_draw_prob_attach_with_equal_bounds_pins_every_flagged_world():
+    mask = np.array([1, 0, 1, 1], np.int32)
+    out = wp.array(np.full(4, 0.3, np.float32), dtype=float, device=DEV)
+    draw_prob_attach(
+        wp.array(mask, dtype=wp.int32, device=DEV),
+        wp.array(np.array([0.1, 0.9, 0.5, 0.99], np.float32), dtype=float, device=DEV),
+        wp.array([0.85, 0.85], dtype=float, device=DEV),
+        out,
+    )
+    np.testing.assert_allclose(out.numpy(), [0.85, 0.3, 0.85, 0.85], atol=1e-7)

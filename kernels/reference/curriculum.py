@@ -111,3 +111,16 @@ def gravity_vector(theta, g: float = 9.81) -> np.ndarray:
     """
     th = np.asarray(theta, dtype=np.float64)
     return np.stack([-g * np.sin(th), np.zeros_like(th), -g * np.cos(th)], axis=-1)
+
+
+def draw_prob_attach_ref(
+    mask: np.ndarray, uniforms: np.ndarray, low: float, high: float, prob_attach: np.ndarray
+) -> np.ndarray:
+    """Per-world Prob_attach drawn uniformly in [low, high] where ``mask`` is nonzero (a
+    reset); the other worlds keep ``prob_attach``. Returns a new float32 (W,) array."""
+    out = np.array(prob_attach, dtype=np.float32, copy=True)
+    sel = np.asarray(mask) != 0
+    lo = np.float32(low)
+    u = np.asarray(uniforms, dtype=np.float32)
+    out[sel] = lo + (np.float32(high) - lo) * u[sel]
+    return out

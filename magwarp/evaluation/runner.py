@@ -507,6 +507,7 @@ def eval_env_config(
         seed=int(opts.seed),
         theta_deg=float(theta_deg),
         p_attach=float(p_attach),
+        p_attach_range=None,  # a training aid only
         sim=dataclasses.replace(
             base.sim,
             episode_length_s=float(opts.horizon_s),
