@@ -194,3 +194,62 @@ def test_widen_privileged_keeps_every_value_and_trains_on():
     assert widen_privileged(checkpoint_dict(wide), wide)["dims"]["privileged"] == 4
     with pytest.raises(CheckpointError, match="cannot shrink"):
         widen_privileged(checkpoint_dict(wide), src)
+
+
+def _run_checkpoints(tmp_path, n=3, config_hash="h1"):
+    """n checkpoints of one toy run, one per learning iteration."""
+    r = _runner(seed=1)
+    paths = []
+    for i in range(n):
+        r.learn(i, i + 1)
+        paths.append(
+            save_checkpoint(tmp_path / f"iter_{i + 1:06d}.pt", r, {"config_hash": config_hash})
+        )
+    return r, paths
+
+
+def test_average_checkpoints_is_the_mean_of_the_weights_and_the_rest_is_the_latest(tmp_path):
+    from magwarp.rl import average_checkpoints
+
+    _, paths = _run_checkpoints(tmp_path)
+    ckpts = [load_checkpoint(p) for p in paths]
+    avg = average_checkpoints(list(reversed(ckpts)))  # order does not matter
+    for part in ("actor_critic", "estimator"):
+        for name, v in avg[part].items():
+            want = torch.stack([c[part][name].double() for c in ckpts]).mean(0).float()
+            torch.testing.assert_close(v, want, rtol=0, atol=1e-7)
+    w = [c["actor_critic"]["actor.0.weight"] for c in ckpts]
+    assert not torch.equal(w[0], w[-1])  # the iterations did move the weights
+    assert not torch.equal(avg["actor_critic"]["actor.0.weight"], w[-1])
+    norm = [c["obs_normalizer"] for c in ckpts]
+    torch.testing.assert_close(avg["obs_normalizer"]["mean"], sum(n["mean"] for n in norm) / 3)
+    assert torch.equal(avg["obs_normalizer"]["count"], norm[-1]["count"])
+    _assert_same(avg["optimizer"], ckpts[-1]["optimizer"])
+    assert avg["iteration"] == 3 and avg["extra"]["averaged_from"] == [1, 2, 3]
+    # a learner checkpoint like any other: it saves, loads and restores
+    path = tmp_path / "avg.pt"
+    from magwarp.rl.checkpoint import save_checkpoint_data
+
+    save_checkpoint_data(path, avg)
+    dst = _runner(seed=2)
+    restore(dst, load_checkpoint(path))
+    torch.testing.assert_close(
+        dst.policy.actor_critic.actor[0].weight, avg["actor_critic"]["actor.0.weight"]
+    )
+
+
+def test_average_checkpoints_refuses_other_runs_repeats_and_nothing(tmp_path):
+    from magwarp.rl import average_checkpoints
+
+    _, paths = _run_checkpoints(tmp_path / "a", n=2, config_hash="h1")
+    _, other = _run_checkpoints(tmp_path / "b", n=1, config_hash="h2")
+    a = [load_checkpoint(p) for p in paths]
+    with pytest.raises(CheckpointError, match="different runs"):
+        average_checkpoints([*a, load_checkpoint(other[0])])
+    with pytest.raises(CheckpointError, match="twice"):
+        average_checkpoints([a[0], a[0]])
+    with pytest.raises(CheckpointError, match="nothing"):
+        average_checkpoints([])
+    bad = dict(a[1], actor_critic=dict(a[1]["actor_critic"], log_std=torch.zeros(3)))
+    with pytest.raises(CheckpointError, match="shapes differ"):
+        average_checkpoints([a[0], bad])

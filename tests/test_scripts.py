@@ -119,3 +119,46 @@ def test_placement_probe_of_the_hold_controller_sees_no_swing_lift_off():
     steps = res["swing_window_steps"]
     assert steps["FL"]["steps"] > 0 and steps["FL"]["epm_on"] == steps["FL"]["in_contact"] == 1
     assert all(g["steps"] == 0 for leg, g in steps.items() if leg != "FL")
+
+
+def test_average_checkpoints_script_averages_a_run_folders_last_checkpoints(tmp_path, capsys):
+    import torch
+
+    from magwarp.rl import OnPolicyRunner, PPOConfig, ToyVecEnv, load_checkpoint, save_checkpoint
+
+    cfg = PPOConfig(num_steps_per_env=4, num_mini_batches=1, num_learning_epochs=1,
+                    actor_hidden=(8,), critic_hidden=(8,), estimator_hidden=(8,))  # fmt: skip
+    runner = OnPolicyRunner(ToyVecEnv(num_worlds=4, obs_dim=3, seed=0), cfg, seed=0)
+    for i in range(3):
+        runner.learn(i, i + 1)
+        save_checkpoint(tmp_path / "run" / "checkpoints" / f"iter_{i + 1:06d}.pt", runner, {})
+    mod = load_script("average_checkpoints")
+    out = tmp_path / "avg.pt"
+    assert mod.main([str(tmp_path / "run"), "--last", "2", "--out", str(out)]) == 0
+    avg = load_checkpoint(out)
+    assert avg["extra"]["averaged_from"] == [2, 3]
+    two = [load_checkpoint(tmp_path / "run" / "checkpoints" / f"iter_{i:06d}.pt") for i in (2, 3)]
+    want = (two[0]["actor_critic"]["log_std"] + two[1]["actor_critic"]["log_std"]) / 2
+    torch.testing.assert_close(avg["actor_critic"]["log_std"], want)
+    assert "averaged 2 checkpoints (iterations 2..3)" in capsys.readouterr().out
+
+
+@pytest.mark.parametrize(
+    "args",
+    [["RUN", "--last", "5"], ["RUN", "--last", "1"], ["RUN"], ["missing.pt", "x.pt"],
+     ["RUN/checkpoints/iter_000001.pt"]],
+)  # fmt: skip
+def test_average_checkpoints_script_bad_input_exit_2(tmp_path, capsys, args):
+    from magwarp.rl import OnPolicyRunner, PPOConfig, ToyVecEnv, save_checkpoint
+
+    cfg = PPOConfig(num_steps_per_env=4, num_mini_batches=1, num_learning_epochs=1,
+                    actor_hidden=(8,), critic_hidden=(8,), estimator_hidden=(8,))  # fmt: skip
+    runner = OnPolicyRunner(ToyVecEnv(num_worlds=4, obs_dim=3, seed=0), cfg, seed=0)
+    runner.learn(0, 1)
+    save_checkpoint(tmp_path / "RUN" / "checkpoints" / "iter_000001.pt", runner, {})
+    mod = load_script("average_checkpoints")
+    argv = [str(tmp_path / a) if a[0].isupper() or a.endswith(".pt") else a for a in args]
+    assert mod.main([*argv, "--out", str(tmp_path / "avg.pt")]) == 2
+    err = capsys.readouterr().err.strip()
+    assert err.startswith("error: ") and "\n" not in err
+    assert not (tmp_path / "avg.pt").exists()

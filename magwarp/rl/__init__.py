@@ -9,6 +9,7 @@ from __future__ import annotations
 
 from magwarp.rl.checkpoint import (
     CheckpointError,
+    average_checkpoints,
     check_layout_hash,
     load_checkpoint,
     restore,
@@ -35,6 +36,7 @@ __all__ = [
     "RolloutStorage",
     "ToyVecEnv",
     "VecEnv",
+    "average_checkpoints",
     "check_layout_hash",
     "load_checkpoint",
     "restore",

@@ -270,3 +270,50 @@ def config_from_checkpoint(ckpt: dict[str, Any]) -> PPOConfig:
         return PPOConfig.from_dict(dict(ckpt["ppo_config"]))
     except (TypeError, ValueError) as e:
         raise CheckpointError(f"checkpoint ppo_config is not usable: {_one_line(e)}") from None
+
+
+# the learned parts a weight average takes the mean of (the normalizers' count stays the last's)
+_AVERAGED = {
+    "actor_critic": None,
+    "estimator": None,
+    "obs_normalizer": ("mean", "var"),
+    "privileged_normalizer": ("mean", "var"),
+}
+
+
+def average_checkpoints(ckpts: list[dict[str, Any]]) -> dict[str, Any]:
+    """The uniform weight average of checkpoints of one run (stochastic weight averaging).
+
+    Along one run at a small learning rate, the policy drifts from checkpoint to checkpoint
+    about a common point; the mean of the networks' weights (actor, critic, action std,
+    estimator) and of the normalizers' statistics sits nearer that point than any one of
+    them. Everything else (optimizer state, RNG, iteration, config) is the latest
+    checkpoint's, and ``extra['averaged_from']`` lists the averaged iterations. The
+    checkpoints must share the config hash and every tensor's shape: CheckpointError if not.
+    """
+    if not ckpts:
+        raise CheckpointError("nothing to average: no checkpoints given")
+    ckpts = sorted(ckpts, key=lambda c: int(c["iteration"]))
+    last = ckpts[-1]
+    hashes = {c["extra"].get("config_hash") for c in ckpts}
+    if len(hashes) != 1:
+        raise CheckpointError(
+            "checkpoints of different runs (config hashes " + ", ".join(map(str, hashes)) + ")"
+        )
+    iterations = [int(c["iteration"]) for c in ckpts]
+    if len(set(iterations)) != len(iterations):
+        raise CheckpointError(f"the same iteration given twice: {iterations}")
+    out = dict(last)
+    for part, fields in _AVERAGED.items():
+        merged = dict(last[part])
+        for name in fields or merged:
+            values = [c[part].get(name) for c in ckpts]
+            ref = values[-1]
+            if not isinstance(ref, torch.Tensor) or not ref.is_floating_point():
+                continue
+            if any(not isinstance(v, torch.Tensor) or v.shape != ref.shape for v in values):
+                raise CheckpointError(f"{part}.{name}: shapes differ between the checkpoints")
+            merged[name] = torch.stack([v.to(torch.float64) for v in values]).mean(0).to(ref.dtype)
+        out[part] = merged
+    out["extra"] = {**last["extra"], "averaged_from": iterations}
+    return out
