@@ -510,6 +510,12 @@ class ClimbEnv:
         )
 
     @property
+    def prob_attach_rng(self) -> wp.array | None:
+        """The per-world RNG states of the ``env.p_attach_range`` draws (None without it):
+        a training checkpoint stores them beside the env's own."""
+        return self._p_rng if self._draws_prob_attach else None
+
+    @property
     def p_attach(self) -> float:
         """Prob_attach of the current iteration (with ``p_attach_range``, its midpoint)."""
         if self._draws_prob_attach and self._prob_attach_range_active(self.iteration):

@@ -730,16 +730,20 @@ def build_session(
         if cfg.env.observations.critic_stuck_clock:  # a checkpoint trained without it
             ckpt = widen_privileged(ckpt, runner)
         restore(runner, ckpt, rng=rank == 0)
-        rng = ckpt["extra"].get("warp_rng")
-        if rank == 0 and rng is not None and tuple(rng.shape) == (env.num_worlds,):
-            host = torch.as_tensor(rng).cpu().numpy().astype(np.uint32)
-            env.buf.rng.assign(wp.array(host, dtype=wp.uint32, device=env.device))
-        else:
-            # another world count or another rank: a fresh stream, distinct from the
-            # original run's
-            from magwarp.kernels import random as krng
+        from magwarp.kernels import random as krng
 
-            krng.seed_rng(env_cfg.seed + 7919 * (start + 1), env.buf.rng)
+        streams = [("warp_rng", env.buf.rng, 0)]
+        if env.prob_attach_rng is not None:
+            streams.append(("prob_attach_rng", env.prob_attach_rng, 104729))
+        for key, state, offset in streams:
+            rng = ckpt["extra"].get(key)
+            if rank == 0 and rng is not None and tuple(rng.shape) == (env.num_worlds,):
+                host = torch.as_tensor(rng).cpu().numpy().astype(np.uint32)
+                state.assign(wp.array(host, dtype=wp.uint32, device=env.device))
+            else:
+                # another world count, another rank or a checkpoint without it: a fresh
+                # stream, distinct from the original run's
+                krng.seed_rng(env_cfg.seed + offset + 7919 * (start + 1), state)
         runner.broadcast_from_main()
     return Session(cfg=cfg, preset=preset, env=env, runner=runner, start=start, comm=comm)
 
@@ -753,6 +757,11 @@ def checkpoint_extra(session: Session) -> dict[str, Any]:
     return {
         "curriculum_iteration": int(runner.iteration),
         "warp_rng": torch.from_numpy(env.buf.rng.numpy().astype(np.int64)),
+        **(
+            {}
+            if env.prob_attach_rng is None
+            else {"prob_attach_rng": torch.from_numpy(env.prob_attach_rng.numpy().astype(np.int64))}
+        ),
         "obs_layout_hash": env.layout.hash(),
         "config": config_json(session.cfg, session.preset),
         "config_hash": config_hash(session.cfg),

@@ -432,3 +432,23 @@ def test_cli_exit_code_in_subprocess(tmp_path):
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert lines == ["magwarp: error: malformed --set 'oops': expected key=value"]
+
+
+def test_prob_attach_range_streams_are_checkpointed_and_restored(tmp_path):
+    """With env.p_attach_range the checkpoint keeps the draws' RNG states, and a resume
+    carries on from them (so two resumes draw alike and none replays the run's start)."""
+    rng_set = ["--set", "env.p_attach_range=0.5,1.0", "--set", "env.curriculum.p_start=0"]
+    _train("--out", str(tmp_path / "A"), "--iterations", "2", *rng_set)
+    saved = torch.load(tmp_path / "A" / "checkpoints" / "last.pt", weights_only=True)["extra"]
+    assert saved["prob_attach_rng"].shape == saved["warp_rng"].shape == (4,)
+    assert not torch.equal(saved["prob_attach_rng"], saved["warp_rng"])
+    from magwarp.rl import load_checkpoint
+    from magwarp.train import build_session
+
+    ckpt = load_checkpoint(tmp_path / "A" / "checkpoints" / "last.pt")
+    preset, cfg = resolve_config(TrainOptions(), ckpt)
+    session = build_session(cfg, preset, ckpt)
+    got = session.env.prob_attach_rng.numpy().astype("int64")
+    assert got.tolist() == saved["prob_attach_rng"].tolist()
+    plain = torch.load(REPO / "assets" / "pretrained" / "full.pt", weights_only=True)["extra"]
+    assert "prob_attach_rng" not in plain  # a run without the range stores nothing new
