@@ -475,7 +475,7 @@ class ClimbEnv:
         if self.cfg.p_attach is not None:
             b.sched_p.fill_(float(self.cfg.p_attach))
         kcur.broadcast_scalar(b.sched_theta, b.theta)
-        if self._draws_prob_attach and self._prob_attach_range_active(iteration):
+        if self._prob_attach_range_active(iteration):
             # worlds keep the value drawn at their last reset
             self._p_bounds.assign(np.asarray(self.cfg.p_attach_range, dtype=np.float32))
         else:
@@ -502,6 +502,7 @@ class ClimbEnv:
         return float(self._theta_applied or 0.0)
 
     def _prob_attach_range_active(self, iteration: int) -> bool:
+        # a config with the range built the env with its draw (set_conditions only clears it)
         c = self.cfg.curriculum
         return (
             self.cfg.p_attach_range is not None
@@ -518,7 +519,7 @@ class ClimbEnv:
     @property
     def p_attach(self) -> float:
         """Prob_attach of the current iteration (with ``p_attach_range``, its midpoint)."""
-        if self._draws_prob_attach and self._prob_attach_range_active(self.iteration):
+        if self._prob_attach_range_active(self.iteration):
             low, high = self.cfg.p_attach_range
             return 0.5 * (float(low) + float(high))
         if self.cfg.p_attach is not None:
