@@ -309,19 +309,26 @@ def apply_ablations(
 
     w/o curriculum: ``env.curriculum.curriculum = False``; w/o probabilistic adhesion:
     ``env.curriculum.probabilistic = False``; w/o modeling: ``env.adhesion.mode = "ideal"``
-    and ``env.curriculum.probabilistic = False``.
+    and ``env.curriculum.probabilistic = False``. Without probabilistic adhesion a fixed
+    ``env.p_attach`` or ``env.p_attach_range`` of the resumed run is cleared too, since
+    either would put the failures back (a later ``--set`` still wins).
     """
     env = cfg.env
     cur, adh = env.curriculum, env.adhesion
+    p_attach, p_range = env.p_attach, env.p_attach_range
     if no_curriculum:
         cur = dataclasses.replace(cur, curriculum=False)
     if no_probabilistic or no_modeling:
         cur = dataclasses.replace(cur, probabilistic=False)
+        p_attach, p_range = None, None
     if no_modeling:
         adh = dataclasses.replace(adh, mode="ideal")
     if cur is env.curriculum and adh is env.adhesion:
         return cfg
-    return dataclasses.replace(cfg, env=dataclasses.replace(env, curriculum=cur, adhesion=adh))
+    env = dataclasses.replace(
+        env, curriculum=cur, adhesion=adh, p_attach=p_attach, p_attach_range=p_range
+    )
+    return dataclasses.replace(cfg, env=env)
 
 
 def _ablation_name(cfg: TrainConfig) -> str:

@@ -291,6 +291,22 @@ def test_ablation_flags():
                         "env.adhesion.mode"}  # fmt: skip
 
 
+
+def test_ablations_without_probabilistic_adhesion_clear_a_fixed_prob_attach():
+    from magwarp.train import apply_ablations
+
+    _, full = resolve_config(TrainOptions(preset="smoke"))
+    fixed = dataclasses.replace(
+        full, env=dataclasses.replace(full.env, p_attach=0.75, p_attach_range=(0.7, 1.0))
+    )
+    for flags in ({"no_probabilistic": True}, {"no_modeling": True}):
+        env = apply_ablations(fixed, **flags).env
+        assert env.p_attach is None and env.p_attach_range is None
+        assert not env.curriculum.probabilistic
+    kept = apply_ablations(fixed, no_curriculum=True).env
+    assert kept.p_attach == 0.75 and kept.p_attach_range == (0.7, 1.0)
+
+
 def test_options_and_set_overrides():
     opts = TrainOptions(
         preset="smoke", worlds=7, seed=3, iterations=9, checkpoint_every=4,
