@@ -761,14 +761,13 @@ def checkpoint_extra(session: Session) -> dict[str, Any]:
     import torch
 
     env, runner = session.env, session.runner
-    return {
+
+    def states(rng) -> torch.Tensor:  # uint32 RNG states as plain int64 data
+        return torch.from_numpy(rng.numpy().astype(np.int64))
+
+    extra = {
         "curriculum_iteration": int(runner.iteration),
-        "warp_rng": torch.from_numpy(env.buf.rng.numpy().astype(np.int64)),
-        **(
-            {}
-            if env.prob_attach_rng is None
-            else {"prob_attach_rng": torch.from_numpy(env.prob_attach_rng.numpy().astype(np.int64))}
-        ),
+        "warp_rng": states(env.buf.rng),
         "obs_layout_hash": env.layout.hash(),
         "config": config_json(session.cfg, session.preset),
         "config_hash": config_hash(session.cfg),
@@ -776,6 +775,9 @@ def checkpoint_extra(session: Session) -> dict[str, Any]:
         "num_worlds": int(env.num_worlds),
         "world_size": int(runner.world_size),
     }
+    if env.prob_attach_rng is not None:
+        extra["prob_attach_rng"] = states(env.prob_attach_rng)
+    return extra
 
 
 def save_training_checkpoint(session: Session, out: Path, numbered: bool = True) -> Path:
