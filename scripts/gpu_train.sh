@@ -29,7 +29,8 @@ python -m pip install -q --upgrade --no-deps --no-build-isolation --target /tmp/
 args=(--preset "${PRESET:-gpu}" --device cuda --iterations "${ITERS:-20}" --out "$RUN")
 if [ -f "$CACHE/run_$NAME.tgz" ]; then
   rm -rf "$RUN"; tar xzf "$CACHE/run_$NAME.tgz" -C /tmp
-  args=(--resume "$RUN/checkpoints/last.pt" --iterations "${ITERS:-20}" --out "$RUN")
+  # --device cuda again: a run folder trained on the CPU would otherwise resume there
+  args=(--resume "$RUN/checkpoints/last.pt" --device cuda --iterations "${ITERS:-20}" --out "$RUN")
 fi
 # the iteration a checkpoint would run next (0 = none), printed at both ends of the call so
 # that a carried run folder can be told from another call's

@@ -92,6 +92,7 @@ def test_resumed_call_starts_from_the_carried_checkpoint_and_slims_the_cache(cal
     assert (out / "iterations.txt").read_text().splitlines()[0].endswith("starts at iteration 41")
     train = [c for c in calls if "magwarp.cli train" in c]
     assert f"--resume /tmp/run_{call.name}/checkpoints/last.pt" in train[0]
+    assert "--device cuda" in train[0]  # a run folder trained on the CPU moves to the GPU
     assert not any("magwarp.cli eval" in c for c in calls)  # EVAL_EPISODES unset
     with tarfile.open(out / "warpcache.tgz") as tar:
         kept = {m.name.rsplit("/", 1)[-1] for m in tar.getmembers() if m.isfile()}
