@@ -1,5 +1,6 @@
 #!/usr/bin/env bash
-# Start a new run from a numbered checkpoint kept in another run's tarball.
+# Start a new run from a numbered checkpoint kept in another run's tarball, or in the
+# keep_NAME.tgz beside it (scripts/gpu_train.sh's KEEP checkpoints).
 #   bash scripts/branch_run.sh SRC_TGZ CHECKPOINT NEW_NAME [CACHE]
 # e.g. bash scripts/branch_run.sh .gpucache/run_full2.tgz iter_000450.pt noprob
 # writes CACHE/run_NEW_NAME.tgz (default CACHE=.gpucache): folder run_NEW_NAME with the
@@ -11,9 +12,11 @@ src="$1"; ckpt="$2"; name="$3"; cache="${4:-.gpucache}"
 [ -f "$src" ] || { echo "branch_run: no such tarball: $src" >&2; exit 2; }
 tmp="$(mktemp -d)"; trap 'rm -rf "$tmp"' EXIT
 tar xzf "$src" -C "$tmp"
+keep="$(dirname "$src")/keep_$(basename "$src" | sed 's/^run_//')"
+[ -f "$keep" ] && tar xzf "$keep" -C "$tmp"
 old="$(find "$tmp" -mindepth 1 -maxdepth 1 -type d -name 'run_*' | head -1)"
 [ -n "$old" ] && [ -f "$old/checkpoints/$ckpt" ] || {
-  echo "branch_run: $ckpt is not in $src" >&2; exit 2; }
+  echo "branch_run: $ckpt is not in $src (nor in a keep_ tarball beside it)" >&2; exit 2; }
 new="$tmp/out/run_$name"; mkdir -p "$new/checkpoints"
 cp "$old/checkpoints/$ckpt" "$new/checkpoints/last.pt"
 cp "$old/config.json" "$new/"

@@ -6,10 +6,12 @@
 #     bash scripts/gpu_train.sh
 # Resumes from $CACHE/run_$NAME.tgz when it is carried (the run folder of the previous
 # call), else starts fresh. Writes $OUT/run_$NAME.tgz (config, metrics.csv,
-# checkpoints/last.pt and the numbered checkpoints named in KEEP: what the next call
-# carries, so it stays small next to a wheel chunk and the kernel cache under the 64 MiB a
-# call may carry), $OUT/events_$NAME.tgz (this call's TensorBoard events, not carried),
-# $OUT/train_$NAME.log and $OUT/warpcache.tgz. EVAL_EPISODES=N then evaluates last.pt on
+# checkpoints/last.pt: what the next call carries, so it stays small next to a wheel chunk
+# and the kernel cache under the 64 MiB a call may carry), $OUT/keep_$NAME.tgz (the
+# numbered checkpoints named in KEEP, newest first while they fit KEEP_MIB, default 15: a
+# file over 16 MiB does not come back; the ones left out are named in iterations.txt),
+# $OUT/events_$NAME.tgz (this call's TensorBoard events, not carried), $OUT/train_$NAME.log
+# (the GPU's name first) and $OUT/warpcache.tgz. EVAL_EPISODES=N then evaluates last.pt on
 # the GPU (magwarp eval, N episodes at p_attach 1.0 and 0.85, at most EVAL_TIMEOUT s) into
 # $OUT/eval_$NAME.json;
 # EVAL_EXTRA goes to that eval (e.g. an env override the run trained with, without env.);
@@ -23,7 +25,8 @@ mkdir -p "$OUT" "$WARP_CACHE_PATH"
 # solver warnings and Warp's module-load lines, kept out of the logs
 NOISE="^Module\|linesearch\|warn_overflow\|limit reached"
 [ -f $CACHE/warpcache.tgz ] && tar xzf $CACHE/warpcache.tgz -C "$WARP_CACHE_PATH"
-nvidia-smi --query-gpu=name --format=csv,noheader | tee "$OUT/gpu.txt"
+START=$(mktemp)  # this call's start, for its own event files
+GPU=$(nvidia-smi --query-gpu=name --format=csv,noheader); echo "$GPU"
 python -m pip install -q --upgrade --no-deps --no-build-isolation --target /tmp/site . 2>&1 \
   | grep -v "already exists" | tail -2
 args=(--preset "${PRESET:-gpu}" --device cuda --iterations "${ITERS:-20}" --out "$RUN")
@@ -42,7 +45,7 @@ echo "run $NAME: starts at iteration $(next_iteration)" | tee "$OUT/iterations.t
 # shellcheck disable=SC2086
 timeout -s INT -k 40 "${TRAIN_TIMEOUT:-420}" python ${TRAIN_CMD:--m magwarp.cli train} "${args[@]}" \
   ${EXTRA:-} > /tmp/train_raw.log 2>&1
-grep -v "$NOISE" /tmp/train_raw.log | tail -150 > "$OUT/train_$NAME.log"
+{ echo "gpu: $GPU"; grep -v "$NOISE" /tmp/train_raw.log | tail -150; } > "$OUT/train_$NAME.log"
 # how much the filter hid (a flood of solver warnings slows a call down)
 { echo "filtered lines: $(grep -c "$NOISE" /tmp/train_raw.log)"
   grep "$NOISE" /tmp/train_raw.log | cut -c1-160 | sort | uniq -c | sort -rn | head -5; } \
@@ -50,10 +53,22 @@ grep -v "$NOISE" /tmp/train_raw.log | tail -150 > "$OUT/train_$NAME.log"
 tail -5 "$OUT/train_$NAME.log"
 echo "run $NAME: ends at iteration $(next_iteration)" | tee -a "$OUT/iterations.txt"
 files=$(cd /tmp && find "run_$NAME" -type f ! -name 'iter_*.pt' ! -name 'events.out.*')
-for k in ${KEEP:-}; do [ -f "$RUN/checkpoints/$k" ] && files="$files run_$NAME/checkpoints/$k"; done
 # shellcheck disable=SC2086
 (cd /tmp && tar czf "$OUT/run_$NAME.tgz" $files)
-(cd /tmp && find "run_$NAME" -name 'events.out.*' -newer "$OUT/gpu.txt" -print0 \
+# KEEP, newest first, within KEEP_MIB (checkpoints hardly compress)
+kept=""; budget=$(( ${KEEP_MIB:-15} * 1048576 ))
+for k in $(printf '%s\n' ${KEEP:-} | sort -r); do
+  f="$RUN/checkpoints/$k"; [ -f "$f" ] || continue
+  size=$(stat -c %s "$f")
+  if [ "$size" -le "$budget" ]; then
+    kept="$kept run_$NAME/checkpoints/$k"; budget=$((budget - size))
+  else
+    echo "not brought back (over KEEP_MIB): $k" | tee -a "$OUT/iterations.txt"
+  fi
+done
+# shellcheck disable=SC2086
+[ -n "$kept" ] && (cd /tmp && tar czf "$OUT/keep_$NAME.tgz" $kept)
+(cd /tmp && find "run_$NAME" -name 'events.out.*' -newer "$START" -print0 \
   | tar czf "$OUT/events_$NAME.tgz" --null -T -)
 # CUDA binaries only: this host loads the CUBINs it compiles; the PTX twins and the CPU
 # modules (.cpp/.o) of a cache built on the CPU machine are never read here (-30 % size)

@@ -26,6 +26,7 @@ case "$*" in
     out=""; prev=""
     for a in "$@"; do [ "$prev" = "--out" ] && out=$a; prev=$a; done
     mkdir -p "$out/checkpoints"; echo 57 > "$out/checkpoints/last.pt"
+    for k in ${FAKE_CKPTS:-}; do truncate -s 6M "$out/checkpoints/$k"; done
     echo "iteration,phase" > "$out/metrics.csv"; echo "it 56" ;;
   *"magwarp.cli eval"*)
     prev=""; for a in "$@"; do [ "$prev" = "--json" ] && echo '{}' > "$a"; prev=$a; done ;;
@@ -59,10 +60,13 @@ def call(tmp_path):
 
 
 def test_fresh_call_trains_the_preset_and_evaluates_two_conditions(call, tmp_path):
+    ckpts = "iter_000020.pt iter_000040.pt iter_000060.pt"
     out, calls = call(tmp_path / "no_cache", EVAL_EPISODES="5", EVAL_EXTRA="--theta 0",
-                      EVAL_EXTRA2="--theta 0 --set adhesion.f0=0")  # fmt: skip
+                      EVAL_EXTRA2="--theta 0 --set adhesion.f0=0", FAKE_CKPTS=ckpts,
+                      KEEP=f"{ckpts} iter_000080.pt", KEEP_MIB="13")  # fmt: skip
     assert (out / "iterations.txt").read_text().splitlines() == [
-        f"run {call.name}: starts at iteration 0", f"run {call.name}: ends at iteration 57"]
+        f"run {call.name}: starts at iteration 0", f"run {call.name}: ends at iteration 57",
+        "not brought back (over KEEP_MIB): iter_000020.pt"]  # fmt: skip
     train = [c for c in calls if "magwarp.cli train" in c]
     assert len(train) == 1 and "--preset gpu" in train[0] and "--resume" not in train[0]
     evals = [c for c in calls if "magwarp.cli eval" in c]
@@ -72,6 +76,14 @@ def test_fresh_call_trains_the_preset_and_evaluates_two_conditions(call, tmp_pat
     assert len(files) <= 8  # what one device call brings back
     assert {f"eval_{call.name}.json", f"eval_{call.name}_2.json", f"run_{call.name}.tgz",
             "warpcache.tgz", "iterations.txt"} <= files  # fmt: skip
+    assert (out / f"train_{call.name}.log").read_text().startswith("gpu: FAKE GPU")
+    # the run folder carries last.pt alone; the newest KEEP checkpoints that fit come apart
+    with tarfile.open(out / f"run_{call.name}.tgz") as tar:
+        assert not any("iter_" in n for n in tar.getnames())
+    with tarfile.open(out / f"keep_{call.name}.tgz") as tar:
+        assert sorted(n.rsplit("/", 1)[-1] for n in tar.getnames()) == [
+            "iter_000040.pt", "iter_000060.pt"]  # fmt: skip
+    assert all(p.stat().st_size < 16 * 2**20 for p in out.iterdir())
 
 
 def test_resumed_call_starts_from_the_carried_checkpoint_and_slims_the_cache(call, tmp_path):

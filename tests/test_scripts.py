@@ -43,6 +43,27 @@ def test_branch_keeps_config_checkpoint_and_earlier_metrics(tmp_path):
     ]
 
 
+def test_branch_finds_the_checkpoint_in_the_keep_tarball_beside_the_run(tmp_path):
+    """scripts/gpu_train.sh brings KEEP checkpoints back in keep_NAME.tgz, apart from the run."""
+    tgz = _source_run(tmp_path)
+    run = tmp_path / "src" / "run_full2"
+    (run / "checkpoints" / "iter_000010.pt").unlink()
+    with tarfile.open(tgz, "w:gz") as tar:
+        tar.add(run, arcname="run_full2")
+    (run / "checkpoints" / "iter_000006.pt").write_bytes(b"six")
+    with tarfile.open(tmp_path / "keep_full2.tgz", "w:gz") as tar:
+        name = "run_full2/checkpoints/iter_000006.pt"
+        tar.add(run / "checkpoints" / "iter_000006.pt", arcname=name)
+    cache = tmp_path / "cache"
+    subprocess.run(["bash", str(SCRIPT), str(tgz), "iter_000006.pt", "noprob", str(cache)],
+                   check=True, capture_output=True)  # fmt: skip
+    with tarfile.open(cache / "run_noprob.tgz") as tar:
+        tar.extractall(tmp_path / "out", filter="data")
+    new = tmp_path / "out" / "run_noprob"
+    assert (new / "checkpoints" / "last.pt").read_bytes() == b"six"
+    assert len((new / "metrics.csv").read_text().splitlines()) == 1 + 6
+
+
 @pytest.mark.parametrize("which", ["missing tarball", "missing checkpoint"])
 def test_branch_bad_input_exit_2(tmp_path, which):
     tgz = _source_run(tmp_path)
