@@ -114,6 +114,24 @@ def _prior_live(cmd: wp.vec3, t: float, settle_time: float) -> int:
     return 1
 
 
+@wp.func
+def _lift_profile(ph: float, height: float, press: float) -> float:
+    # the ankle's lift along the surface normal at the clock phase ph [m]: the swing's bump,
+    # less a press that deepens over the window's second half and lets go over the first
+    # quarter-cycle of stance
+    z = float(0.0)  # noqa: UP018 (a dynamic Warp variable, reassigned below)
+    if _in_swing_window(ph) != 0:
+        u = ph / (0.5 * wp.pi)
+        z = height * wp.sin(wp.pi * u)
+        if press > 0.0 and u > 0.5:
+            s = wp.sin(wp.pi * (u - 0.5))
+            z = z - press * s * s
+    elif press > 0.0 and ph >= 0.5 * wp.pi and ph < wp.pi:
+        c = wp.cos(0.5 * wp.pi * (ph / (0.5 * wp.pi) - 1.0))
+        z = -press * c * c
+    return z
+
+
 @wp.kernel
 def _swing_lift_kernel(
     gait_time: wp.array[wp.float32],
@@ -122,6 +140,7 @@ def _swing_lift_kernel(
     settle_time: float,
     lift_dq: wp.array[wp.float32],
     height: float,
+    press: float,
     period: float,
     target: wp.array2d[wp.float32],
 ):
@@ -131,9 +150,9 @@ def _swing_lift_kernel(
         return
     # the clock's own phase and swing window (kernels.observations)
     ph = _leg_phase(gait_time[w], period, leg)
-    if _in_swing_window(ph) != 0:
-        u = ph / (0.5 * wp.pi)
-        target[w, k] = target[w, k] + height * wp.sin(wp.pi * u) * lift_dq[k]
+    z = _lift_profile(ph, height, press)
+    if z != 0.0:
+        target[w, k] = target[w, k] + z * lift_dq[k]
 
 
 def swing_lift_targets(
@@ -145,6 +164,7 @@ def swing_lift_targets(
     height: float,
     target: wp.array,
     period: float = GAIT_PERIOD,
+    press: float = 0.0,
 ) -> None:
     """Add the clock's swing lift to the joint targets, in place (``env.sim.swing_lift``).
 
@@ -152,8 +172,12 @@ def swing_lift_targets(
     ``height * sin(pi u) * lift_dq[3i:3i+3]``, u in (0, 1) the window's progress: with
     ``lift_dq`` the joint motion per metre of ankle lift along the base's z (the surface
     normal), computed at the nominal pose, the foot rises about ``height`` at mid-swing.
+    With ``press`` (``env.sim.touchdown_press``) the ankle also aims below the surface
+    around its touchdown: ``press * sin^2(pi (u - 1/2))`` deeper over the window's second
+    half, then ``press * cos^2(pi v / 2)`` over the first quarter-cycle of stance (v in
+    [0, 1) its progress), so the landing leg pushes a foot that touched on its rim flat.
     A world with a zero (standing) command, or in the settle steps (``ep_time <
-    settle_time``), gets no lift.
+    settle_time``), gets neither.
 
     Args:
         gait_time: (W,) float32 gait time [s] at the step's start.
@@ -164,12 +188,13 @@ def swing_lift_targets(
         height: peak lift [m].
         target: (W, 12) float32 joint targets [rad] (in/out).
         period: gait period T [s].
+        press: touchdown press depth [m] (0: none).
     """
     wp.launch(
         _swing_lift_kernel,
         dim=target.shape,
         inputs=[gait_time, command, ep_time, float(settle_time), lift_dq, float(height),
-                float(period)],
+                float(press), float(period)],
         outputs=[target],
         device=target.device,
     )  # fmt: skip

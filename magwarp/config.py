@@ -99,6 +99,12 @@ class SimConfig:
     sin(pi u) times this height, u the window's progress (kernels.gait). The policy's
     actions are residuals around a step instead of around a standing pose. 0: the paper's
     action space (docs/env.md, "Swing lift")."""
+    touchdown_press: float = 0.0
+    """[m] Beyond the paper: with the swing prior, each landing ankle aims this far below
+    the surface around its touchdown, deepening over its swing window's second half and
+    letting go over the first quarter-cycle of stance (kernels.gait), so the leg pushes a
+    foot that landed on its rim flat. Live under the same conditions as ``swing_lift``.
+    0: none (docs/env.md, "Touchdown press")."""
     swing_stride: float = 0.0
     """[m] Beyond the paper: a stride prior added to the policy's joint targets, the
     largest half-stride. Each ankle moves back over its stance, relative to the base, by
@@ -112,6 +118,10 @@ class SimConfig:
             raise ConfigError(f"env.sim.settle_steps must be >= 0, got {self.settle_steps}")
         if not math.isfinite(self.swing_lift) or not 0.0 <= self.swing_lift <= 0.05:
             raise ConfigError(f"env.sim.swing_lift must be in [0, 0.05] m, got {self.swing_lift}")
+        if not math.isfinite(self.touchdown_press) or not 0.0 <= self.touchdown_press <= 0.02:
+            raise ConfigError(
+                f"env.sim.touchdown_press must be in [0, 0.02] m, got {self.touchdown_press}"
+            )
         if not math.isfinite(self.swing_stride) or not 0.0 <= self.swing_stride <= 0.15:
             raise ConfigError(
                 f"env.sim.swing_stride must be in [0, 0.15] m, got {self.swing_stride}"

@@ -689,9 +689,10 @@ class ClimbEnv:
             actions, self._nominal_q, sim.action_scale, sim.action_clip, b.act, b.act_prev,
             b.act_prev2, b.magnet, b.target, b.target_prev, b.target_hist,
         )  # fmt: skip
-        if sim.swing_lift > 0.0:
+        if sim.swing_lift > 0.0 or sim.touchdown_press > 0.0:
             kgait.swing_lift_targets(b.gait_time, b.command, b.ep_time, settle, self._lift_dq,
-                                     sim.swing_lift, b.target)  # fmt: skip
+                                     sim.swing_lift, b.target,
+                                     press=sim.touchdown_press)  # fmt: skip
         if sim.swing_stride > 0.0:
             kgait.stride_targets(b.gait_time, b.command, b.ep_time, settle, self._hip,
                                  self._foot_nominal, self._leg_side, self._leg_dims,

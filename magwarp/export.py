@@ -124,6 +124,7 @@ def policy_metadata(ckpt: dict[str, Any], env_cfg, config_text: str, ablation, p
         "swing_waits_for_touchdown": bool(sim.swing_waits_for_touchdown),
         "swing_lift": float(sim.swing_lift),
         "swing_lift_dq": json.dumps([float(v) for v in lift_dq]),
+        "touchdown_press": float(sim.touchdown_press),
         "swing_stride": float(sim.swing_stride),
         "stride_relative": bool(env_cfg.observations.stride_relative),
         "stride_geometry": json.dumps(

@@ -363,8 +363,9 @@ def test_missing_or_broken_onnx_file_is_one_line(model, tmp_path, capsys):
 @pytest.mark.parametrize(
     ("sim", "relative"),
     [({"swing_lift": 0.02}, False), ({"swing_lift": 0.02, "swing_stride": 0.06}, False),
-     ({"swing_lift": 0.02, "swing_stride": 0.06}, True)],
-    ids=["lift", "lift+stride", "lift+stride, relative"],
+     ({"swing_lift": 0.02, "swing_stride": 0.06}, True),
+     ({"swing_lift": 0.02, "swing_stride": 0.06, "touchdown_press": 0.01}, True)],
+    ids=["lift", "lift+stride", "lift+stride, relative", "lift+stride+press, relative"],
 )  # fmt: skip
 def test_runtime_adds_the_envs_swing_priors_to_its_joint_targets(sim, relative, tmp_path,
                                                                   torch_one_thread):  # fmt: skip
@@ -380,6 +381,7 @@ def test_runtime_adds_the_envs_swing_priors_to_its_joint_targets(sim, relative, 
     info = oc.runtime.info
     assert env.cfg.sim.swing_lift == info.swing_lift == 0.02
     assert env.cfg.sim.swing_stride == info.swing_stride == sim.get("swing_stride", 0.0)
+    assert env.cfg.sim.touchdown_press == info.touchdown_press == sim.get("touchdown_press", 0.0)
     assert env.cfg.observations.stride_relative == info.stride_relative == relative
     env.reset()
     nominal = info.nominal_q

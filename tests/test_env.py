@@ -561,6 +561,36 @@ def test_swing_lift_steps_each_foot_past_the_liftoff_height_and_the_robot_stays(
     assert peaks[0.02].min() > 3e-3
 
 
+def test_touchdown_press_seats_the_landed_feet_flat_and_the_robot_stays():
+    """``env.sim.touchdown_press``: the gait priors walk the robot on the wall (lift 2 cm,
+    stride 6 cm, the feed-forward, the swing magnet off). Without the press some feet spend
+    part of their first quarter-cycle of stance on their rim (not flush, less force); with
+    a 1 cm press the landing leg pushes them flat: nearly all flush, more magnetic force,
+    and the robot stays."""
+    stats = {}
+    for press in (0.0, 0.01):
+        sim = dataclasses.replace(SimConfig(), swing_lift=0.02, swing_stride=0.06,
+                                  gravity_feedforward=True, touchdown_press=press)  # fmt: skip
+        env = make_env(4, theta_deg=90.0, p_attach=1.0, sim=sim,
+                       commands=CommandSettings(standing_fraction=0.0))  # fmt: skip
+        env.reset()
+        flush, force, done = [], [], np.zeros(4, bool)
+        for _ in range(round(3.6 / env.control_dt)):
+            a = hold_actions(env, 1.0)
+            a[:, 12:] = 1.0 - torch.from_numpy(env.buf.swing.numpy().astype(np.float32))
+            env.step(a)
+            done |= env.done.numpy() != 0
+            frac = (env.buf.gait_time.numpy()[:, None] / 1.2 + 0.25 * np.arange(1, 5)) % 1.0
+            landed = (frac >= 0.25) & (frac < 0.5) & (env.adhesion.attached.numpy() != 0)
+            flush.extend(env.adhesion.flush.numpy()[landed])
+            force.extend(env.adhesion.force_n.numpy()[landed])
+        assert not done.any()
+        stats[press] = (np.mean(flush), np.mean(force), len(flush))
+    assert min(n for _, _, n in stats.values()) > 100
+    assert stats[0.01][0] >= 0.98 and stats[0.01][0] > stats[0.0][0] + 0.02, stats
+    assert stats[0.01][1] > stats[0.0][1] + 10.0, stats
+
+
 def test_with_the_touchdown_wait_no_swing_opens_while_another_foot_is_in_the_air():
     """``env.sim.swing_waits_for_touchdown``: a noisy walk of the swing priors on the wall
     (joint noise of std 0.1, which leaves swings short) never opens a leg's swing window

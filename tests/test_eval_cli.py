@@ -154,6 +154,8 @@ def test_markdown_output(hold_run):
         (["--controller", "mpc", "--set", "sim.swing_waits_for_touchdown=true"], "the MPC's gait"),
         (["--controller", "mpc", "--set", "sim.swing_lift=0.02"], "plans its own swings"),
         (["--controller", "mpc", "--set", "sim.swing_stride=0.05"], "plans its own footholds"),
+        (["--controller", "mpc", "--set", "sim.touchdown_press=0.01"], "plans its own touchdowns"),
+        (["--controller", "hold", "--set", "sim.touchdown_press=0.05"], "touchdown_press must"),
         (["--controller", "hold", "--set", "sim.swing_stride=0.5"], "swing_stride must be in"),
         (["--controller", "hold", "--set", "sim.swing_lift=0.5"], "swing_lift must be in"),
     ],

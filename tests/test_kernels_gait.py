@@ -13,6 +13,7 @@ from magwarp.kernels.reference.gait import (
     advance_gait_time_ref,
     failed_draw,
     leg_ik,
+    lift_profile_ref,
     stride_offset_ref,
     stride_targets_ref,
     swing_lift_targets_ref,
@@ -179,7 +180,7 @@ def test_the_swinging_foot_failed_or_a_failure_mid_window_does_not_cut_a_swing()
     np.testing.assert_allclose(lifted, [DT])
 
 
-def _lift_kernel(t, command, ep_time, settle, dq, height, target):
+def _lift_kernel(t, command, ep_time, settle, dq, height, target, press=0.0):
     cpu = "cpu"
     out = wp.array(np.asarray(target, dtype=np.float32), dtype=wp.float32, device=cpu)
     swing_lift_targets(
@@ -187,7 +188,7 @@ def _lift_kernel(t, command, ep_time, settle, dq, height, target):
         wp.array(np.asarray(command, dtype=np.float32), dtype=wp.vec3, device=cpu),
         wp.array(np.asarray(ep_time, dtype=np.float32), dtype=wp.float32, device=cpu),
         settle, wp.array(np.asarray(dq, dtype=np.float32), dtype=wp.float32, device=cpu),
-        height, out,
+        height, out, press=press,
     )  # fmt: skip
     return out.numpy()
 
@@ -212,6 +213,47 @@ def test_swing_lift_targets_matches_its_twin_on_random_inputs(seed):
     assert not moved[~np.any(command != 0.0, axis=1)].any()
     assert not moved[ep_time < 0.01].any()
     assert moved.sum() > W // 4
+
+
+@pytest.mark.parametrize("seed", [0, 1, 2])
+def test_swing_lift_with_a_touchdown_press_matches_its_twin_on_random_inputs(seed):
+    rng = np.random.default_rng(seed)
+    W = 800
+    t = rng.uniform(0.0, 12.0, W).astype(np.float32)
+    command = rng.uniform(-0.3, 0.3, (W, 3)).astype(np.float32)
+    command[rng.random(W) < 0.2] = 0.0
+    ep_time = rng.uniform(0.0, 0.1, W).astype(np.float32)
+    dq = rng.normal(0.0, 5.0, 12).astype(np.float32)
+    target = rng.normal(0.0, 0.5, (W, 12)).astype(np.float32)
+    height = float(rng.choice([0.0, rng.uniform(0.005, 0.04)]))
+    press = float(rng.uniform(0.002, 0.02))
+    got = _lift_kernel(t, command, ep_time, 0.01, dq, height, target, press=press)
+    want = swing_lift_targets_ref(t, command, ep_time, 0.01, dq, height, target, press=press)
+    np.testing.assert_allclose(got, want, atol=1e-5)
+    moved = np.abs(got - target).reshape(W, 4, 3).max(axis=2) > 1e-7  # (W, 4)
+    # the swing leg and the leg that landed last: at most two legs at a time
+    assert moved.sum(axis=1).max() == 2
+    assert not moved[~np.any(command != 0.0, axis=1)].any()
+    assert not moved[ep_time < 0.01].any()
+    # without a press the same inputs move only the swing leg
+    plain = _lift_kernel(t, command, ep_time, 0.01, dq, height, target)
+    assert (np.abs(plain - target).reshape(W, 4, 3).max(axis=2) > 1e-7).sum(axis=1).max() <= 1
+
+
+def test_touchdown_press_profile_reaches_its_depth_at_touchdown_and_lets_go_in_stance():
+    frac = np.linspace(0.0, 0.999, 4000)
+    z = lift_profile_ref(frac, 0.02, press=0.01)
+    plain = lift_profile_ref(frac, 0.02)
+    u = frac * 4.0
+    # the first half of the swing is the plain bump; the second aims deeper
+    np.testing.assert_allclose(z[u <= 0.5], plain[u <= 0.5])
+    assert np.all(z[(u > 0.55) & (u < 1.0)] < plain[(u > 0.55) & (u < 1.0)])
+    # continuous through the touchdown, at the full depth there, and 0 from mid-stance on
+    edge = np.argmin(np.abs(u - 1.0))
+    np.testing.assert_allclose(z[edge], -0.01, atol=1e-4)
+    assert np.abs(np.diff(z)).max() < 1e-4
+    assert np.all(z[(u > 1.0) & (u < 2.0)] < 0.0)
+    np.testing.assert_array_equal(z[u >= 2.0], 0.0)
 
 
 def test_swing_lift_raises_the_swing_ankle_by_the_height_at_mid_swing():

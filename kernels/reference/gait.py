@@ -88,6 +88,22 @@ def advance_gait_time_failed(
     return np.where(jump, t_jump, t).astype(f32)
 
 
+def lift_profile_ref(frac: np.ndarray, height: float, press: float = 0.0) -> np.ndarray:
+    """The swing lift's ankle offset along the surface normal [m] at the clock fraction
+    ``frac`` (phase / 2 pi, in [0, 1)): the bump in the swing window (0, 1/4), less the
+    touchdown press over the window's second half and the stance's first quarter-cycle."""
+    frac = np.asarray(frac, dtype=np.float64)
+    u = frac * 4.0
+    swing = (frac > 0.0) & (frac < 0.25)
+    z = np.where(swing, height * np.sin(np.pi * u), 0.0)
+    if press > 0.0:
+        late = swing & (u > 0.5)
+        z = z - np.where(late, press * np.sin(np.pi * (u - 0.5)) ** 2, 0.0)
+        early = (frac >= 0.25) & (frac < 0.5)
+        z = z - np.where(early, press * np.cos(0.5 * np.pi * (u - 1.0)) ** 2, 0.0)
+    return z
+
+
 def swing_lift_targets_ref(
     gait_time: np.ndarray,
     command: np.ndarray,
@@ -97,16 +113,16 @@ def swing_lift_targets_ref(
     height: float,
     target: np.ndarray,
     period: float = GAIT_PERIOD,
+    press: float = 0.0,
 ) -> np.ndarray:
     """Twin of :func:`magwarp.kernels.gait.swing_lift_targets`: (W, 12) float32 targets."""
     f32 = np.float32
     frac = clock_fraction_f32(gait_time, period)
-    swing = (frac > 0.0) & (frac < 0.25)
     moving = np.any(np.asarray(command) != 0.0, axis=1)
     live = moving & (np.asarray(ep_time, dtype=f32) >= f32(settle_time))
-    bump = np.where(swing & live[:, None], np.sin(np.pi * frac * 4.0), 0.0)  # (W, 4)
+    z = np.where(live[:, None], lift_profile_ref(frac, height, press), 0.0)  # (W, 4)
     dq = np.asarray(lift_dq, dtype=np.float64).reshape(N_LEGS, 3)
-    out = np.asarray(target, dtype=np.float64) + height * (bump[:, :, None] * dq).reshape(-1, 12)
+    out = np.asarray(target, dtype=np.float64) + (z[:, :, None] * dq).reshape(-1, 12)
     return out.astype(f32)
 
 

@@ -126,10 +126,11 @@ class MPCConfig:
 
 def mpc_env_config(cfg: EnvConfig) -> EnvConfig:
     """``cfg`` with the policy-side gait options off: the MPC plans its own swings on the
-    episode time, so a policy's ``sim.swing_lift``, ``sim.swing_stride``,
-    ``sim.failed_foot_swings_next`` and ``sim.swing_waits_for_touchdown`` (which
-    :meth:`MPCController.bind` refuses) do not apply to it."""
-    sim = dataclasses.replace(cfg.sim, swing_lift=0.0, swing_stride=0.0,
+    episode time, so a policy's ``sim.swing_lift``, ``sim.touchdown_press``,
+    ``sim.swing_stride``, ``sim.failed_foot_swings_next`` and
+    ``sim.swing_waits_for_touchdown`` (which :meth:`MPCController.bind` refuses) do not
+    apply to it."""
+    sim = dataclasses.replace(cfg.sim, swing_lift=0.0, touchdown_press=0.0, swing_stride=0.0,
                               failed_foot_swings_next=False,
                               swing_waits_for_touchdown=False)  # fmt: skip
     return dataclasses.replace(cfg, sim=sim)
@@ -162,6 +163,9 @@ class MPCController:
         if env.cfg.sim.swing_lift > 0.0:
             raise ConfigError("sim.swing_lift adds a swing to a policy's targets; the MPC "
                               "plans its own swings: leave it at 0 for the MPC")
+        if env.cfg.sim.touchdown_press > 0.0:
+            raise ConfigError("sim.touchdown_press adds a press to a policy's targets; the "
+                              "MPC plans its own touchdowns: leave it at 0 for the MPC")
         if env.cfg.sim.swing_stride > 0.0:
             raise ConfigError("sim.swing_stride adds a stride to a policy's targets; the MPC "
                               "plans its own footholds: leave it at 0 for the MPC")

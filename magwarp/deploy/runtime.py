@@ -17,7 +17,8 @@ feeds the policy (``magwarp.env.ClimbEnv._observe``, docs/observations.md):
    except in an episode's first ``settle_steps`` control steps, where they are the
    nominal pose (the env's ``sim.settle_steps``); with ``swing_lift`` (the env's
    ``sim.swing_lift``) the clock's swing lift is added to them
-   (``magwarp.kernels.reference.gait.swing_lift_targets_ref``), and with
+   (``magwarp.kernels.reference.gait.swing_lift_targets_ref``, with the touchdown press
+   of ``touchdown_press``), and with
    ``swing_stride`` its stride (``stride_offset_ref``, ``stride_joint_offsets_ref``);
 4. the EPM rule (:mod:`magwarp.deploy.epm`, ``sim`` or ``hardware``) turns the magnet
    commands and contact probabilities into the commanded magnet state and on/off pulses;
@@ -98,6 +99,10 @@ class PolicyInfo:
     lift to the joint targets. Older exports read 0."""
     swing_lift_dq: np.ndarray | None = None
     """(12,) joint motion per metre of lift [rad/m] the export was made with."""
+    touchdown_press: float = 0.0
+    """Trained with the env's ``sim.touchdown_press`` [m]: the landing ankle aims this far
+    below the surface around its touchdown (along ``swing_lift_dq``). Older exports read
+    0."""
     swing_stride: float = 0.0
     """Trained with the env's ``sim.swing_stride`` [m]: the runtime adds the clock's stride
     to the joint targets. Older exports read 0."""
@@ -133,6 +138,7 @@ class PolicyInfo:
                 swing_waits_for_touchdown=meta.get("swing_waits_for_touchdown", "False")
                 == "True",
                 swing_lift=float(meta.get("swing_lift", "0.0")),
+                touchdown_press=float(meta.get("touchdown_press", "0.0")),
                 swing_lift_dq=np.asarray(json.loads(meta.get("swing_lift_dq", "[]")),
                                          dtype=np.float32),
                 swing_stride=float(meta.get("swing_stride", "0.0")),
@@ -148,7 +154,8 @@ class PolicyInfo:
             )
         if info.nominal_q.shape != (12,):
             raise DeployError(f"{source}: nominal_q must hold 12 angles")
-        if info.swing_lift > 0.0 and info.swing_lift_dq.shape != (12,):
+        lifts = info.swing_lift > 0.0 or info.touchdown_press > 0.0
+        if lifts and info.swing_lift_dq.shape != (12,):
             raise DeployError(f"{source}: swing_lift_dq must hold 12 rates")
         if info.swing_stride > 0.0:
             geo = info.stride_geometry
@@ -413,11 +420,12 @@ class ClimbRuntime:
         # the observation's previous targets are the policy's own, without the priors (the env's)
         self.target_hist[:, 1] = self.target_hist[:, 0]
         self.target_hist[:, 0] = targets
-        if info.swing_lift > 0.0:
+        if info.swing_lift > 0.0 or info.touchdown_press > 0.0:
             clock = self.clock_time
             targets = swing_lift_targets_ref(clock, np.asarray(meas.command).reshape(-1, 3),
                                              self.time, settle, info.swing_lift_dq,
-                                             info.swing_lift, targets)  # fmt: skip
+                                             info.swing_lift, targets,
+                                             press=info.touchdown_press)  # fmt: skip
         if stride is not None:
             targets = (targets + stride[1]).astype(np.float32)
         on, pulses = self.epm.step(actions[:, 12:16], out["contact_prob"])
