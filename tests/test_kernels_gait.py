@@ -194,7 +194,8 @@ def _lift_kernel(t, command, ep_time, settle, dq, height, target, press=0.0):
 
 
 @pytest.mark.parametrize("seed", [0, 1, 2])
-def test_swing_lift_targets_matches_its_twin_on_random_inputs(seed):
+@pytest.mark.parametrize("pressed", [False, True], ids=["lift", "lift+press"])
+def test_swing_lift_targets_matches_its_twin_on_random_inputs(seed, pressed):
     rng = np.random.default_rng(seed)
     W = 800
     t = rng.uniform(0.0, 12.0, W).astype(np.float32)
@@ -204,40 +205,20 @@ def test_swing_lift_targets_matches_its_twin_on_random_inputs(seed):
     dq = rng.normal(0.0, 5.0, 12).astype(np.float32)
     target = rng.normal(0.0, 0.5, (W, 12)).astype(np.float32)
     height = float(rng.uniform(0.005, 0.04))
-    got = _lift_kernel(t, command, ep_time, 0.01, dq, height, target)
-    want = swing_lift_targets_ref(t, command, ep_time, 0.01, dq, height, target)
-    np.testing.assert_allclose(got, want, atol=1e-5)
-    moved = np.abs(got - target).reshape(W, 4, 3).max(axis=2) > 1e-7  # (W, 4)
-    # only one leg lifts at a time, only moving worlds past the settle time, and some do
-    assert moved.sum(axis=1).max() == 1
-    assert not moved[~np.any(command != 0.0, axis=1)].any()
-    assert not moved[ep_time < 0.01].any()
-    assert moved.sum() > W // 4
-
-
-@pytest.mark.parametrize("seed", [0, 1, 2])
-def test_swing_lift_with_a_touchdown_press_matches_its_twin_on_random_inputs(seed):
-    rng = np.random.default_rng(seed)
-    W = 800
-    t = rng.uniform(0.0, 12.0, W).astype(np.float32)
-    command = rng.uniform(-0.3, 0.3, (W, 3)).astype(np.float32)
-    command[rng.random(W) < 0.2] = 0.0
-    ep_time = rng.uniform(0.0, 0.1, W).astype(np.float32)
-    dq = rng.normal(0.0, 5.0, 12).astype(np.float32)
-    target = rng.normal(0.0, 0.5, (W, 12)).astype(np.float32)
-    height = float(rng.choice([0.0, rng.uniform(0.005, 0.04)]))
-    press = float(rng.uniform(0.002, 0.02))
+    press = 0.0
+    if pressed:  # a press alone or with a lift
+        height = float(rng.choice([0.0, height]))
+        press = float(rng.uniform(0.002, 0.02))
     got = _lift_kernel(t, command, ep_time, 0.01, dq, height, target, press=press)
     want = swing_lift_targets_ref(t, command, ep_time, 0.01, dq, height, target, press=press)
     np.testing.assert_allclose(got, want, atol=1e-5)
     moved = np.abs(got - target).reshape(W, 4, 3).max(axis=2) > 1e-7  # (W, 4)
-    # the swing leg and the leg that landed last: at most two legs at a time
-    assert moved.sum(axis=1).max() == 2
+    # one leg lifts at a time; a press also holds the leg that landed last: two at most
+    assert moved.sum(axis=1).max() == (2 if pressed else 1)
+    # only moving worlds past the settle time, and some do
     assert not moved[~np.any(command != 0.0, axis=1)].any()
     assert not moved[ep_time < 0.01].any()
-    # without a press the same inputs move only the swing leg
-    plain = _lift_kernel(t, command, ep_time, 0.01, dq, height, target)
-    assert (np.abs(plain - target).reshape(W, 4, 3).max(axis=2) > 1e-7).sum(axis=1).max() <= 1
+    assert moved.sum() > W // 4
 
 
 def test_touchdown_press_profile_reaches_its_depth_at_touchdown_and_lets_go_in_stance():

@@ -27,14 +27,19 @@ def _source_run(tmp_path: Path) -> Path:
     return tgz
 
 
-def test_branch_keeps_config_checkpoint_and_earlier_metrics(tmp_path):
-    tgz = _source_run(tmp_path)
+def _branch(tgz: Path, ckpt: str, tmp_path: Path) -> Path:
+    """Run branch_run.sh into tmp_path/cache and unpack the new run folder."""
     cache = tmp_path / "cache"
-    subprocess.run(["bash", str(SCRIPT), str(tgz), "iter_000010.pt", "noprob", str(cache)],
+    subprocess.run(["bash", str(SCRIPT), str(tgz), ckpt, "noprob", str(cache)],
                    check=True, capture_output=True)  # fmt: skip
     with tarfile.open(cache / "run_noprob.tgz") as tar:
         tar.extractall(tmp_path / "out", filter="data")
-    new = tmp_path / "out" / "run_noprob"
+    return tmp_path / "out" / "run_noprob"
+
+
+def test_branch_keeps_config_checkpoint_and_earlier_metrics(tmp_path):
+    tgz = _source_run(tmp_path)
+    new = _branch(tgz, "iter_000010.pt", tmp_path)
     assert (new / "checkpoints" / "last.pt").read_bytes() == b"ten"
     assert (new / "config.json").read_text() == '{"preset": "gpu"}\n'
     rows = (new / "metrics.csv").read_text().splitlines()
@@ -54,12 +59,7 @@ def test_branch_finds_the_checkpoint_in_the_keep_tarball_beside_the_run(tmp_path
     with tarfile.open(tmp_path / "keep_full2.tgz", "w:gz") as tar:
         name = "run_full2/checkpoints/iter_000006.pt"
         tar.add(run / "checkpoints" / "iter_000006.pt", arcname=name)
-    cache = tmp_path / "cache"
-    subprocess.run(["bash", str(SCRIPT), str(tgz), "iter_000006.pt", "noprob", str(cache)],
-                   check=True, capture_output=True)  # fmt: skip
-    with tarfile.open(cache / "run_noprob.tgz") as tar:
-        tar.extractall(tmp_path / "out", filter="data")
-    new = tmp_path / "out" / "run_noprob"
+    new = _branch(tgz, "iter_000006.pt", tmp_path)
     assert (new / "checkpoints" / "last.pt").read_bytes() == b"six"
     assert len((new / "metrics.csv").read_text().splitlines()) == 1 + 6
 
