@@ -91,6 +91,7 @@ _EXPORTS: dict[str, str] = {
     "advance_gait_time_ref": "reference.gait",
     "advance_gait_time": "gait",
     "swing_lift_targets_ref": "reference.gait",
+    "lift_profile_ref": "reference.gait",
     "swing_lift_targets": "gait",
     "stride_targets_ref": "reference.gait",
     "stride_offset_ref": "reference.gait",
