@@ -567,6 +567,8 @@ def test_touchdown_press_seats_the_landed_feet_flat_and_the_robot_stays():
     part of their first quarter-cycle of stance on their rim (not flush, less force); with
     a 1 cm press the landing leg pushes them flat: nearly all flush, more magnetic force,
     and the robot stays."""
+    from magwarp.kernels.reference.observations import clock_fraction_f32
+
     stats = {}
     for press in (0.0, 0.01):
         sim = dataclasses.replace(SimConfig(), swing_lift=0.02, swing_stride=0.06,
@@ -580,7 +582,7 @@ def test_touchdown_press_seats_the_landed_feet_flat_and_the_robot_stays():
             a[:, 12:] = 1.0 - torch.from_numpy(env.buf.swing.numpy().astype(np.float32))
             env.step(a)
             done |= env.done.numpy() != 0
-            frac = (env.buf.gait_time.numpy()[:, None] / 1.2 + 0.25 * np.arange(1, 5)) % 1.0
+            frac = clock_fraction_f32(env.buf.gait_time.numpy())  # (4, 4) legs' cycle fraction
             landed = (frac >= 0.25) & (frac < 0.5) & (env.adhesion.attached.numpy() != 0)
             flush.extend(env.adhesion.flush.numpy()[landed])
             force.extend(env.adhesion.force_n.numpy()[landed])

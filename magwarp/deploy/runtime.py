@@ -113,6 +113,11 @@ class PolicyInfo:
     """The legs the stride's inverse kinematics uses: hip, foot (4, 3), side (4,) and dims
     (offset, thigh, shank, knee_sign), as the export was made."""
 
+    @property
+    def lifts(self) -> bool:
+        """The swing lift's kernel applies: a lift, a touchdown press or both."""
+        return self.swing_lift > 0.0 or self.touchdown_press > 0.0
+
     @classmethod
     def from_metadata(cls, meta: dict[str, str], source: str = "model") -> PolicyInfo:
         if meta.get("format") != METADATA_FORMAT:
@@ -154,8 +159,7 @@ class PolicyInfo:
             )
         if info.nominal_q.shape != (12,):
             raise DeployError(f"{source}: nominal_q must hold 12 angles")
-        lifts = info.swing_lift > 0.0 or info.touchdown_press > 0.0
-        if lifts and info.swing_lift_dq.shape != (12,):
+        if info.lifts and info.swing_lift_dq.shape != (12,):
             raise DeployError(f"{source}: swing_lift_dq must hold 12 rates")
         if info.swing_stride > 0.0:
             geo = info.stride_geometry
@@ -420,7 +424,7 @@ class ClimbRuntime:
         # the observation's previous targets are the policy's own, without the priors (the env's)
         self.target_hist[:, 1] = self.target_hist[:, 0]
         self.target_hist[:, 0] = targets
-        if info.swing_lift > 0.0 or info.touchdown_press > 0.0:
+        if info.lifts:
             clock = self.clock_time
             targets = swing_lift_targets_ref(clock, np.asarray(meas.command).reshape(-1, 3),
                                              self.time, settle, info.swing_lift_dq,
