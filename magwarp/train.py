@@ -228,24 +228,54 @@ def _paper() -> TrainConfig:
 
 
 # Sized for ~20 minutes of one H100 (docs/training.md, "GPU training log"): 2048 worlds x
-# 24 steps = 49 152 samples per iteration, ~0.75 s per iteration on flat ground and
-# ~1.7 s once the magnets and the wall are on; 700 iterations in runs of a few minutes.
+# 24 steps = 49 152 samples per iteration, ~0.8 s per iteration on flat ground and ~2 s
+# once the magnets and the wall are on; 600 iterations in runs of a few minutes.
 GPU_WORLDS = 2048
-GPU_FLAT_END = 120
-GPU_THETA_RAMP = 330
-GPU_P_RAMP = 150
+GPU_FLAT_END = 80
+GPU_THETA_RAMP = 300
+GPU_P_RAMP = 120
 GPU_HOLD = 100
+# Prob_attach at the end of the ramp: training harder than the test's 0.85 (docs/results.md,
+# "Training harder than the test")
+GPU_P_FINAL = 0.75
+
+# What the shipped policy and every later arm trained with, beyond the paper's recipe, as
+# ``--set`` lines (docs/training.md, "The gpu preset's recipe" says where each comes from):
+# the gait priors and aids of docs/env.md, 8 s episodes, magnets regressed on the gait
+# clock's target, the critic's stuck clock, the minimum release, and joint exploration
+# noise capped where the priors' walk on the wall survives it
+GPU_RECIPE: tuple[str, ...] = (
+    "env.sim.episode_length_s=8",
+    "env.sim.swing_lift=0.02",
+    "env.sim.swing_stride=0.06",
+    "env.observations.stride_relative=true",
+    "env.sim.gravity_feedforward=true",
+    "env.sim.failed_foot_swings_next=true",
+    "env.sim.swing_waits_for_touchdown=true",
+    "env.sim.touchdown_press=0.01",
+    "env.reward.magnet_target=clock",
+    "env.observations.critic_stuck_clock=true",
+    "env.observations.magnet_target_hold=true",
+    "env.termination.min_release_time=0.1",
+    "ppo.magnet_loss=regression",
+    "ppo.magnet_regression_coef=20",
+    "ppo.magnet_max_std=0.05",
+    "ppo.init_std=0.05",
+    "ppo.joint_max_std=0.05",
+)
 
 
 def _gpu() -> TrainConfig:
-    """Same shape, one GPU: flat 120, theta ramp 330, p ramp 150, hold 100 (700 it)."""
-    cur = scaled_curriculum(GPU_FLAT_END, GPU_THETA_RAMP, GPU_P_RAMP)
+    """Same shape, one GPU, with the recipe: flat 80, theta ramp 300, p ramp 120 to
+    Prob_attach 0.75, hold 100 (600 it)."""
+    cur = scaled_curriculum(GPU_FLAT_END, GPU_THETA_RAMP, GPU_P_RAMP, GPU_P_FINAL)
     total = cur.p_start + cur.p_ramp + GPU_HOLD
-    return TrainConfig(
+    cfg = TrainConfig(
         env=EnvConfig(num_worlds=GPU_WORLDS, device="cuda", curriculum=cur, sim=_train_sim()),
         ppo=PPOSettings(num_steps_per_env=24, magnet_max_std=MAGNET_MAX_STD),
         run=RunSettings(iterations=total, checkpoint_every=50),
     )
+    return apply_overrides(cfg, list(GPU_RECIPE))
 
 
 # Sized for the 2-core CPU on MuJoCo C (docs/training.md, "Presets"): 256 worlds x 24 steps
@@ -262,12 +292,13 @@ CPU_HOLD = 80
 
 
 def _cpu() -> TrainConfig:
-    """The gpu preset's shape for the CPU: 256 worlds, flat 60, theta ramp 180, p ramp 80,
-    hold 80 (400 it)."""
+    """The gpu preset (its recipe too) for the CPU: 256 worlds, flat 60, theta ramp 180,
+    p ramp 80, hold 80 (400 it)."""
     gpu = _gpu()
-    cur = scaled_curriculum(CPU_FLAT_END, CPU_THETA_RAMP, CPU_P_RAMP)
+    cur = scaled_curriculum(CPU_FLAT_END, CPU_THETA_RAMP, CPU_P_RAMP, GPU_P_FINAL)
+    sim = dataclasses.replace(gpu.env.sim, solver_iterations=SimConfig().solver_iterations)
     env = dataclasses.replace(gpu.env, num_worlds=CPU_WORLDS, device="cpu", curriculum=cur,
-                              sim=SimConfig())  # fmt: skip
+                              sim=sim)  # fmt: skip
     total = cur.p_start + cur.p_ramp + CPU_HOLD
     run = dataclasses.replace(gpu.run, iterations=total, checkpoint_every=20)
     return dataclasses.replace(gpu, env=env, run=run)

@@ -240,7 +240,7 @@ def test_presets_breakpoints():
     assert g.p_start + g.p_ramp < gpu.run.iterations  # a hold at p_final
     assert 500 <= gpu.run.iterations <= 1000  # ~20 min of one H100 (docs/training.md)
     assert gpu.env.num_worlds == 2048 and gpu.ppo.num_steps_per_env == 24
-    assert gpu.ppo.magnet_max_std == preset_config("paper").ppo.magnet_max_std == 0.1
+    assert preset_config("paper").ppo.magnet_max_std == 0.1
     assert gpu.env.sim.solver_iterations == preset_config("paper").env.sim.solver_iterations == 15
     assert preset_config("smoke").env.sim.solver_iterations == SimConfig().solver_iterations
     # kappa reaches the paper's value at the end of the theta ramp
@@ -251,6 +251,7 @@ def test_presets_breakpoints():
     assert k_gpu == pytest.approx(k_paper, rel=1e-9)
     assert k_paper == pytest.approx(0.0067337, rel=1e-4)
     assert g.smooth_start == round(1000 * g.flat_end / 1200)
+    assert g.p_final == 0.75 and paper.p_final == 0.85
     # the cpu preset: the gpu preset's settings at a CPU's size, the same kappa at its ramp's end
     cpu = preset_config("cpu")
     c = cpu.env.curriculum
@@ -262,7 +263,10 @@ def test_presets_breakpoints():
     assert cpu.ppo == gpu.ppo
     assert dataclasses.replace(cpu.run, iterations=gpu.run.iterations,
                                checkpoint_every=gpu.run.checkpoint_every) == gpu.run  # fmt: skip
-    assert cpu.env.sim == SimConfig()  # MuJoCo C keeps the library's solver cap
+    # MuJoCo C keeps the library's solver cap; the rest of the sim is the gpu preset's
+    assert cpu.env.sim == dataclasses.replace(
+        gpu.env.sim, solver_iterations=SimConfig().solver_iterations
+    )
     assert dataclasses.replace(cpu.env, device="cuda", num_worlds=2048, curriculum=g,
                                sim=gpu.env.sim) == gpu.env  # fmt: skip
     s = preset_config("smoke")
@@ -341,6 +345,25 @@ def test_options_and_set_overrides():
         resolve_config(TrainOptions(preset="smoke", overrides=("env.reward.magnet_target=x",)))
     with pytest.raises(ConfigError, match="magnet_max_std"):
         resolve_config(TrainOptions(preset="smoke", overrides=("ppo.magnet_max_std=-1",)))
+
+
+def test_gpu_and_cpu_presets_carry_the_recipe_the_paper_preset_does_not():
+    from magwarp.train import GPU_RECIPE
+
+    gpu, cpu, paper = (flatten(preset_config(n)) for n in ("gpu", "cpu", "paper"))
+    for line in GPU_RECIPE:
+        key, _, _ = line.partition("=")
+        assert gpu[key] == cpu[key] != paper[key], key
+    assert gpu["env.sim.touchdown_press"] == 0.01 and gpu["env.sim.swing_stride"] == 0.06
+    assert gpu["ppo.joint_max_std"] == 0.05 and gpu["env.sim.episode_length_s"] == 8.0
+    # the cpu preset keeps MuJoCo C's solver cap, the recipe otherwise unchanged
+    assert cpu["env.sim.solver_iterations"] == SimConfig().solver_iterations
+    assert gpu["env.sim.solver_iterations"] == 15
+    # an ablation flag and a later --set still apply on top of the recipe
+    _, cfg = resolve_config(TrainOptions(preset="gpu", no_curriculum=True,
+                                         overrides=("env.sim.touchdown_press=0",)))  # fmt: skip
+    assert not cfg.env.curriculum.curriculum and cfg.env.sim.touchdown_press == 0.0
+    assert cfg.env.sim.swing_waits_for_touchdown
 
 
 def test_reward_scale_overrides_replace_only_their_field():
