@@ -9,6 +9,7 @@ from __future__ import annotations
 import csv
 import dataclasses
 import json
+import math
 import os
 import shutil
 import signal
@@ -364,6 +365,20 @@ def test_gpu_and_cpu_presets_carry_the_recipe_the_paper_preset_does_not():
                                          overrides=("env.sim.touchdown_press=0",)))  # fmt: skip
     assert not cfg.env.curriculum.curriculum and cfg.env.sim.touchdown_press == 0.0
     assert cfg.env.sim.swing_waits_for_touchdown
+
+
+def test_cpu_preset_with_its_recipe_trains_an_iteration(tmp_path):
+    """The recipe's aids together build an env that steps and learns (2 worlds, 8 steps)."""
+    out = tmp_path / "cpu"
+    main(["train", "--preset", "cpu", "--worlds", "2", "--iterations", "2",
+          "--checkpoint-every", "0", "--out", str(out),
+          "--set", "ppo.num_steps_per_env=8", "--set", "ppo.num_mini_batches=2"])  # fmt: skip
+    rows = list(csv.DictReader((out / "metrics.csv").open()))
+    assert [int(r["iteration"]) for r in rows] == [0, 1]
+    assert all(math.isfinite(float(r["mean_reward"])) for r in rows)
+    saved = json.loads((out / "config.json").read_text())
+    assert saved["preset"] == "cpu"
+    assert saved["config"]["env"]["sim"]["touchdown_press"] == 0.01
 
 
 def test_reward_scale_overrides_replace_only_their_field():
