@@ -227,9 +227,10 @@ def _paper() -> TrainConfig:
     )
 
 
-# Sized for ~20 minutes of one H100 (docs/training.md, "GPU training log"): 2048 worlds x
-# 24 steps = 49 152 samples per iteration, ~0.8 s per iteration on flat ground and ~2 s
-# once the magnets and the wall are on; 600 iterations in runs of a few minutes.
+# Sized for the issue's 20 minutes of one GPU (docs/training.md, "GPU training log", runs
+# 22-24): 2048 worlds x 24 steps = 49 152 samples per iteration, ~1.35 s per iteration on
+# flat ground and ~1.75 s on the wall on one H200; 600 iterations (17 min) in runs of a few
+# minutes.
 GPU_WORLDS = 2048
 GPU_FLAT_END = 80
 GPU_THETA_RAMP = 300
@@ -272,7 +273,7 @@ def _gpu() -> TrainConfig:
     total = cur.p_start + cur.p_ramp + GPU_HOLD
     cfg = TrainConfig(
         env=EnvConfig(num_worlds=GPU_WORLDS, device="cuda", curriculum=cur, sim=_train_sim()),
-        ppo=PPOSettings(num_steps_per_env=24, magnet_max_std=MAGNET_MAX_STD),
+        ppo=PPOSettings(num_steps_per_env=24),  # the recipe caps the magnets' std
         run=RunSettings(iterations=total, checkpoint_every=50),
     )
     return apply_overrides(cfg, list(GPU_RECIPE))
