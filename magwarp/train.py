@@ -202,9 +202,10 @@ def scaled_curriculum(
     )
 
 
-# cap of the magnet commands' std in the training presets: with the shipped policy's first
-# 585 iterations (no cap, std 0.3-0.4) training released feet by noise that evaluation
-# (the mean) never reproduces; 0.1 makes training see the deterministic behaviour
+# cap of the magnet commands' std in the paper preset (the gpu preset's recipe sets 0.05):
+# with the shipped policy's first 585 iterations (no cap, std 0.3-0.4) training released feet
+# by noise that evaluation (the mean) never reproduces; 0.1 makes training see the
+# deterministic behaviour
 MAGNET_MAX_STD = 0.1
 
 # MuJoCo solver iteration cap of the training presets (the library default is 100). On CUDA
@@ -296,7 +297,7 @@ def _cpu() -> TrainConfig:
     """The gpu preset (its recipe too) for the CPU: 256 worlds, flat 60, theta ramp 180,
     p ramp 80, hold 80 (400 it)."""
     gpu = _gpu()
-    cur = scaled_curriculum(CPU_FLAT_END, CPU_THETA_RAMP, CPU_P_RAMP, GPU_P_FINAL)
+    cur = scaled_curriculum(CPU_FLAT_END, CPU_THETA_RAMP, CPU_P_RAMP, gpu.env.curriculum.p_final)
     sim = dataclasses.replace(gpu.env.sim, solver_iterations=SimConfig().solver_iterations)
     env = dataclasses.replace(gpu.env, num_worlds=CPU_WORLDS, device="cpu", curriculum=cur,
                               sim=sim)  # fmt: skip
