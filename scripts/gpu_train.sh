@@ -17,18 +17,23 @@
 # EVAL_EXTRA goes to that eval (e.g. an env override the run trained with, without env.);
 # EVAL_EXTRA2, when set, runs a second eval with those options into $OUT/eval_${NAME}_2.json
 # (at most 8 files come back from a call: this makes 8).
+# SKIP_SETUP=1 leaves the kernel cache, the install and warpcache.tgz to the caller
+# (scripts/gpu_train_many.sh runs several of these at once on one GPU).
 set -uo pipefail
 export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
 export WARP_CACHE_PATH="${WARP_CACHE_PATH:-/tmp/warpcache}"
 CACHE="${CACHE:-.gpucache}"; OUT="${OUT:-/tmp/out}"; NAME="${NAME:-full}"; RUN="/tmp/run_$NAME"
+RAW="/tmp/train_raw_$NAME.log"; SETUP=$([ "${SKIP_SETUP:-0}" = 1 ] && echo no || echo yes)
 mkdir -p "$OUT" "$WARP_CACHE_PATH"
 # solver warnings and Warp's module-load lines, kept out of the logs
 NOISE="^Module\|linesearch\|warn_overflow\|limit reached"
-[ -f $CACHE/warpcache.tgz ] && tar xzf $CACHE/warpcache.tgz -C "$WARP_CACHE_PATH"
+if [ "$SETUP" = yes ]; then
+  [ -f "$CACHE/warpcache.tgz" ] && tar xzf "$CACHE/warpcache.tgz" -C "$WARP_CACHE_PATH"
+  python -m pip install -q --upgrade --no-deps --no-build-isolation --target /tmp/site . 2>&1 \
+    | grep -v "already exists" | tail -2
+fi
 START=$(mktemp)  # this call's start, for its own event files
-GPU=$(nvidia-smi --query-gpu=name --format=csv,noheader); echo "$GPU"
-python -m pip install -q --upgrade --no-deps --no-build-isolation --target /tmp/site . 2>&1 \
-  | grep -v "already exists" | tail -2
+GPU=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1); echo "$GPU"
 args=(--preset "${PRESET:-gpu}" --device cuda --iterations "${ITERS:-20}" --out "$RUN")
 if [ -f "$CACHE/run_$NAME.tgz" ]; then
   rm -rf "$RUN"; tar xzf "$CACHE/run_$NAME.tgz" -C /tmp
@@ -44,11 +49,11 @@ next_iteration() {
 echo "run $NAME: starts at iteration $(next_iteration)" | tee "$OUT/iterations.txt"
 # shellcheck disable=SC2086
 timeout -s INT -k 40 "${TRAIN_TIMEOUT:-420}" python ${TRAIN_CMD:--m magwarp.cli train} "${args[@]}" \
-  ${EXTRA:-} > /tmp/train_raw.log 2>&1
-{ echo "gpu: $GPU"; grep -v "$NOISE" /tmp/train_raw.log | tail -150; } > "$OUT/train_$NAME.log"
+  ${EXTRA:-} > "$RAW" 2>&1
+{ echo "gpu: $GPU"; grep -v "$NOISE" "$RAW" | tail -150; } > "$OUT/train_$NAME.log"
 # how much the filter hid (a flood of solver warnings slows a call down)
-{ echo "filtered lines: $(grep -c "$NOISE" /tmp/train_raw.log)"
-  grep "$NOISE" /tmp/train_raw.log | cut -c1-160 | sort | uniq -c | sort -rn | head -5; } \
+{ echo "filtered lines: $(grep -c "$NOISE" "$RAW")"
+  grep "$NOISE" "$RAW" | cut -c1-160 | sort | uniq -c | sort -rn | head -5; } \
   >> "$OUT/train_$NAME.log"
 tail -5 "$OUT/train_$NAME.log"
 echo "run $NAME: ends at iteration $(next_iteration)" | tee -a "$OUT/iterations.txt"
@@ -72,8 +77,8 @@ done
   | tar czf "$OUT/events_$NAME.tgz" --null -T -)
 # CUDA binaries only: this host loads the CUBINs it compiles; the PTX twins and the CPU
 # modules (.cpp/.o) of a cache built on the CPU machine are never read here (-30 % size)
-tar czf "$OUT/warpcache.tgz" --exclude='*.ptx' --exclude='*.cpp' --exclude='*.o' \
-  -C "$WARP_CACHE_PATH" . 2>/dev/null
+[ "$SETUP" = yes ] && tar czf "$OUT/warpcache.tgz" --exclude='*.ptx' --exclude='*.cpp' \
+  --exclude='*.o' -C "$WARP_CACHE_PATH" . 2>/dev/null
 # evaluate_last JSON [eval options...]: last.pt on the GPU, EVAL_EPISODES episodes
 evaluate_last() {
   local json=$1; shift

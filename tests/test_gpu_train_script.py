@@ -111,3 +111,65 @@ def test_resumed_call_starts_from_the_carried_checkpoint_and_slims_the_cache(cal
     assert kept == {"wp_mod.sm90.cubin", "wp_mod.meta"}
     with tarfile.open(out / f"run_{call.name}.tgz") as tar:
         assert f"run_{call.name}/checkpoints/last.pt" in tar.getnames()
+
+
+MANY = ROOT / "scripts" / "gpu_train_many.sh"
+
+
+def _run_many(tmp_path: Path, runs: str, cache: Path, **env: str) -> subprocess.CompletedProcess:
+    bin_dir = tmp_path / "bin"
+    bin_dir.mkdir(exist_ok=True)
+    (bin_dir / "python").write_text(FAKE_PYTHON)
+    (bin_dir / "nvidia-smi").write_text("#!/usr/bin/env bash\necho FAKE GPU\n")
+    for f in bin_dir.iterdir():
+        f.chmod(0o755)
+    full = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}",
+            "CALLS": str(tmp_path / "calls.log"), "OUT": str(tmp_path / "out"), "RUNS": runs,
+            "CACHE": str(cache), "WARP_CACHE_PATH": str(tmp_path / "warpcache"), **env}  # fmt: skip
+    return subprocess.run(["bash", str(MANY)], cwd=ROOT, env=full, capture_output=True, text=True)
+
+
+def test_many_trains_runs_side_by_side_and_brings_back_at_most_8_files(tmp_path):
+    tag = uuid.uuid4().hex[:6]
+    a, b = f"a{tag}", f"b{tag}"
+    cache = tmp_path / "cache"
+    run = tmp_path / "carried" / f"run_{a}"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "last.pt").write_text("30\n")
+    cache.mkdir()
+    with tarfile.open(cache / f"run_{a}.tgz", "w:gz") as tar:
+        tar.add(run, arcname=run.name)
+    try:
+        keep = {f"KEEP_{b}": "iter_000575.pt"}
+        r = _run_many(tmp_path, f"{a} 600 ; {b} 500 --no-probabilistic --checkpoint-every 25",
+                      cache, FAKE_CKPTS="iter_000575.pt", **keep)  # fmt: skip
+        assert r.returncode == 0, r.stderr
+        calls = (tmp_path / "calls.log").read_text().splitlines()
+        assert sum("-m pip" in c for c in calls) == 1  # one install for all the runs
+        train = [c for c in calls if "magwarp.cli train" in c]
+        train.sort(key=lambda c: f"run_{b}" in c)  # a's first
+        assert len(train) == 2
+        assert f"--resume /tmp/run_{a}/checkpoints/last.pt" in train[0]
+        assert "--iterations 600" in train[0] and "--no-probabilistic" not in train[0]
+        assert "--preset gpu" in train[1] and "--iterations 500" in train[1]
+        assert train[1].endswith("--no-probabilistic --checkpoint-every 25")
+        out = tmp_path / "out"
+        files = {p.name for p in out.iterdir()}
+        assert files == {f"run_{a}.tgz", f"run_{b}.tgz", f"keep_{b}.tgz", "logs.tgz",
+                         "warpcache.tgz"}  # fmt: skip
+        with tarfile.open(out / "logs.tgz") as tar:
+            names = set(tar.getnames())
+        assert f"./{a}/train_{a}.log" in names and f"./{b}/iterations.txt" in names
+        assert f"run {a}: starts at iteration 30" in r.stdout
+        assert f"run {b}: starts at iteration 0" in r.stdout
+    finally:
+        for n in (a, b):
+            shutil.rmtree(f"/tmp/run_{n}", ignore_errors=True)
+
+
+@pytest.mark.parametrize("runs", ["", "x", "x 10 ; x 20", "x ten", "a 1;b 1;c 1;d 1;e 1;f 1"])
+def test_many_bad_runs_exit_2_with_one_line(tmp_path, runs):
+    r = _run_many(tmp_path, runs, tmp_path / "cache")
+    assert r.returncode == 2
+    assert r.stderr.startswith("gpu_train_many:") and len(r.stderr.strip().splitlines()) == 1
+    assert not (tmp_path / "calls.log").exists()  # nothing installed or trained
