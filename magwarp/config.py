@@ -65,6 +65,11 @@ class SimConfig:
     ``auto``: ``mujoco_c`` on the CPU, ``mujoco_warp`` on CUDA."""
     backend_threads: int = 1
     """``mujoco_c``: threads that step the worlds (MuJoCo releases the GIL in mj_step)."""
+    solver_cap_prints: bool = False
+    """``mujoco_warp``: let the solver print a line whenever a world's solve or line search
+    stops at its cap. At the training presets' cap of 15 that is 1-2 % of the
+    world-substeps, over a million lines in an 8-minute GPU training call, so it is off
+    by default; the cap is reached all the same, and the other overflow prints stay on."""
     gravity_feedforward: bool = False
     """Static gravity compensation: stance legs (magnet commanded ON and attached) get the
     joint torques -J^T f of the foot forces f that hold the robot's weight in static

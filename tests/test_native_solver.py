@@ -174,3 +174,15 @@ def test_a_low_solver_cap_on_mujoco_c_is_warned_about(caplog):
 
     assert any("sim.solver_iterations=15 on MuJoCo C" in m for m in build(15))
     assert build(100) == []
+
+
+@pytest.mark.parametrize("prints", [False, True])
+def test_solver_cap_prints_only_when_asked(capfd, prints):
+    """A cap of one iteration stops every solve of a robot on the wall; MuJoCo Warp prints a
+    line for each only with sim.solver_cap_prints."""
+    env = _env("mujoco_warp", worlds=2, solver_iterations=1, solver_cap_prints=prints)
+    capfd.readouterr()
+    _hold(env, 1.0, 0.1)
+    wp.synchronize()
+    out = capfd.readouterr().out
+    assert ("iterations limit reached" in out) == prints
