@@ -84,6 +84,13 @@ def bench(
                 "        solver iterations at the last substep, mean / max over worlds: "
                 + ", ".join(f"{k} {it[k]:.1f} / {top[k]:.0f}" for k in it)
             )
+        load = r.solver_load
+        if load:
+            typer.echo(
+                f"        env + policy over {r.steps} more steps: the slowest world's iterations "
+                f"{load['slowest_mean']:.1f} on average, at the cap of {load['cap']:.0f} in "
+                f"{100 * load['capped_fraction']:.0f} % of the substeps"
+            )
         if r.sync is not None:
             s = r.sync
             typer.echo(

@@ -69,6 +69,11 @@ class BenchResult:
     solver_iterations_max: dict[str, float] = field(default_factory=dict)
     """The same, maximum over worlds: on CUDA every world waits for the slowest one
     (the solver loops while any world has not converged), so this sets the cost."""
+    solver_load: dict[str, float] = field(default_factory=dict)
+    """(c)'s solver load, sampled after its timed loop over as many untimed steps (the
+    last substep of each): ``slowest_mean``, the mean over those substeps of the slowest
+    world's iterations, which is what a CUDA substep pays; ``capped_fraction``, the share of
+    them whose slowest world stops at the cap ``cap`` (``sim.solver_iterations``)."""
     policy: str | None = None
     """The checkpoint behind (c), or None for a fresh policy."""
     sync: dict[str, Any] | None = field(default=None)
@@ -178,6 +183,17 @@ def _solver_iterations(env) -> tuple[float, float]:
         return float("nan"), float("nan")
     n = niter.numpy()
     return float(n.mean()), float(n.max())
+
+
+def _solver_load(env, step: Callable[[], None], steps: int, cap: int) -> dict[str, float]:
+    """``steps`` more steps, each followed by a host read of the slowest world's count."""
+    slowest = []
+    for _ in range(steps):
+        step()
+        slowest.append(_solver_iterations(env)[1])
+    top = np.asarray(slowest, dtype=np.float64)
+    return {"cap": float(cap), "slowest_mean": float(top.mean()),
+            "capped_fraction": float((top >= cap).mean())}  # fmt: skip
 
 
 def _hold_actions(env):
@@ -348,6 +364,7 @@ def bench_worlds(
         policy_step()
     t_pol = _timed(policy_step, steps, env.device)
     niter["env_policy"] = _solver_iterations(env)
+    load = _solver_load(env, policy_step, steps, cfg.sim.solver_iterations)
 
     def inference() -> None:
         with torch.inference_mode():
@@ -364,7 +381,8 @@ def bench_worlds(
         env_policy_steps_per_s=polr, ratio=envr / phys,
         physics_substeps_per_s=phys * env.decimation, policy_ms_per_step=t_inf / steps * 1e3,
         steps=steps, build_s=build_s, solver_iterations={k: v[0] for k, v in niter.items()},
-        solver_iterations_max={k: v[1] for k, v in niter.items()}, policy=policy, sync=sync,
+        solver_iterations_max={k: v[1] for k, v in niter.items()}, solver_load=load,
+        policy=policy, sync=sync,
     )  # fmt: skip
 
 

@@ -73,6 +73,18 @@ def test_bench_worlds_reports_three_rates():
     assert r.sync is None  # CPU: no CUDA sync check
 
 
+def test_solver_load_counts_the_substeps_at_the_cap():
+    """MuJoCo Warp (the CUDA backend, where every world waits for the slowest): a robot on
+    its feet keeps the solver busy, so at a cap of one iteration every sampled substep's
+    slowest world stops there; at the library's 100 none does."""
+    over = ["sim.backend=mujoco_warp"]
+    r = bench_worlds(2, "cpu", steps=3, warmup=1, overrides=[*over, "sim.solver_iterations=1"])
+    assert r.solver_load == {"cap": 1.0, "slowest_mean": 1.0, "capped_fraction": 1.0}
+    r = bench_worlds(2, "cpu", steps=3, warmup=1, overrides=over)
+    assert r.solver_load["cap"] == 100 and r.solver_load["capped_fraction"] == 0.0
+    assert 1.0 <= r.solver_load["slowest_mean"] < 100
+
+
 def test_cli_writes_json(tmp_path, capsys):
     path = tmp_path / "bench.json"
     _main(["bench", "--device", "cpu", "--worlds", "1,2", "--steps", "1", "--warmup", "1",
@@ -114,6 +126,9 @@ def test_bench_with_trained_policy_runs_it_in_its_training_env(tmp_path, capsys,
     for k in ("physics", "env", "env_policy"):
         # the override reached the solver: no world ran more than 7 iterations
         assert 1 <= r["solver_iterations"][k] <= r["solver_iterations_max"][k] <= 7
+    load = r["solver_load"]
+    assert load["cap"] == 7 and 1 <= load["slowest_mean"] <= 7
+    assert 0.0 <= load["capped_fraction"] <= 1.0 and "at the cap of 7" in out
     ctl = seen["ctl"]
     assert ctl.policy is not None  # bound to the benchmarked env
     from magwarp.pretrained import pretrained_checkpoint
