@@ -34,14 +34,30 @@ esac
 """
 
 
-@pytest.fixture
-def call(tmp_path):
+def _carry_run(tmp_path: Path, cache: Path, name: str, next_iteration: int) -> None:
+    """cache/run_NAME.tgz: a run folder whose last.pt holds the iteration it would run next."""
+    run = tmp_path / "carried" / f"run_{name}"
+    (run / "checkpoints").mkdir(parents=True)
+    (run / "checkpoints" / "last.pt").write_text(f"{next_iteration}\n")
+    cache.mkdir(exist_ok=True)
+    with tarfile.open(cache / f"run_{name}.tgz", "w:gz") as tar:
+        tar.add(run, arcname=run.name)
+
+
+def _fake_bin(tmp_path: Path) -> Path:
+    """The stand-in python and nvidia-smi, in a folder to put first on PATH."""
     bin_dir = tmp_path / "bin"
-    bin_dir.mkdir()
+    bin_dir.mkdir(exist_ok=True)
     (bin_dir / "python").write_text(FAKE_PYTHON)
     (bin_dir / "nvidia-smi").write_text("#!/usr/bin/env bash\necho FAKE GPU\n")
     for f in bin_dir.iterdir():
         f.chmod(0o755)
+    return bin_dir
+
+
+@pytest.fixture
+def call(tmp_path):
+    bin_dir = _fake_bin(tmp_path)
     name = f"pytest{uuid.uuid4().hex[:8]}"
     calls = tmp_path / "calls.log"
 
@@ -88,12 +104,7 @@ def test_fresh_call_trains_the_preset_and_evaluates_two_conditions(call, tmp_pat
 
 def test_resumed_call_starts_from_the_carried_checkpoint_and_slims_the_cache(call, tmp_path):
     cache = tmp_path / "cache"
-    run = tmp_path / "carried" / f"run_{call.name}"
-    (run / "checkpoints").mkdir(parents=True)
-    (run / "checkpoints" / "last.pt").write_text("41\n")
-    cache.mkdir()
-    with tarfile.open(cache / f"run_{call.name}.tgz", "w:gz") as tar:
-        tar.add(run, arcname=run.name)
+    _carry_run(tmp_path, cache, call.name, 41)
     kernels = tmp_path / "kernels" / "1.19.0" / "wp_mod"
     kernels.mkdir(parents=True)
     for ext in ("sm90.cubin", "sm90.ptx", "cpp", "cpu.o", "meta"):
@@ -117,12 +128,7 @@ MANY = ROOT / "scripts" / "gpu_train_many.sh"
 
 
 def _run_many(tmp_path: Path, runs: str, cache: Path, **env: str) -> subprocess.CompletedProcess:
-    bin_dir = tmp_path / "bin"
-    bin_dir.mkdir(exist_ok=True)
-    (bin_dir / "python").write_text(FAKE_PYTHON)
-    (bin_dir / "nvidia-smi").write_text("#!/usr/bin/env bash\necho FAKE GPU\n")
-    for f in bin_dir.iterdir():
-        f.chmod(0o755)
+    bin_dir = _fake_bin(tmp_path)
     full = {**os.environ, "PATH": f"{bin_dir}:{os.environ['PATH']}",
             "CALLS": str(tmp_path / "calls.log"), "OUT": str(tmp_path / "out"), "RUNS": runs,
             "CACHE": str(cache), "WARP_CACHE_PATH": str(tmp_path / "warpcache"), **env}  # fmt: skip
@@ -133,12 +139,7 @@ def test_many_trains_runs_side_by_side_and_brings_back_at_most_8_files(tmp_path)
     tag = uuid.uuid4().hex[:6]
     a, b = f"a{tag}", f"b{tag}"
     cache = tmp_path / "cache"
-    run = tmp_path / "carried" / f"run_{a}"
-    (run / "checkpoints").mkdir(parents=True)
-    (run / "checkpoints" / "last.pt").write_text("30\n")
-    cache.mkdir()
-    with tarfile.open(cache / f"run_{a}.tgz", "w:gz") as tar:
-        tar.add(run, arcname=run.name)
+    _carry_run(tmp_path, cache, a, 30)
     try:
         keep = {f"KEEP_{b}": "iter_000575.pt"}
         r = _run_many(tmp_path, f"{a} 600 ; {b} 500 --no-probabilistic --checkpoint-every 25",
