@@ -88,17 +88,6 @@ def resolve_backend(name: str, device: str) -> str:
     return name
 
 
-def _mute_solver_cap_prints(solver) -> None:
-    """Clear MuJoCo Warp's print bits for a solve or line search that hits its cap (its
-    kernels read the mask when they are built, so this must precede the first step)."""
-    from mujoco_warp import OverflowType
-
-    opt = solver.mjw_model.opt
-    opt.warn_overflow = int(opt.warn_overflow) & ~int(
-        OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS
-    )
-
-
 def _prob_attach_seed(seed: int) -> int:
     """Seed of the per-world Prob_attach stream (env.p_attach_range), apart from the env's."""
     return (int(seed) + 0x51ED27) & 0x7FFFFFFF
@@ -398,9 +387,8 @@ class ClimbEnv:
             self.solver = make_native_solver(self.model, rp, threads=sim.backend_threads,
                                              **options)  # fmt: skip
         else:
-            self.solver = make_solver(self.model, rp, **options)
-            if not sim.solver_cap_prints:
-                _mute_solver_cap_prints(self.solver)
+            self.solver = make_solver(self.model, rp, cap_prints=sim.solver_cap_prints,
+                                      **options)  # fmt: skip
         self.state_0 = self.model.state()
         self.state_1 = self.model.state()
         self.control = self.model.control()

@@ -671,11 +671,26 @@ def build_scene(
     return scene
 
 
-def make_solver(model: newton.Model, params: RobotParams | None = None, **kwargs: Any):
-    """SolverMuJoCo with the settings of ``[sim]`` (keyword arguments override them)."""
-    import newton
+def make_solver(
+    model: newton.Model, params: RobotParams | None = None, *, cap_prints: bool = False,
+    **kwargs: Any,
+):  # fmt: skip
+    """SolverMuJoCo with the settings of ``[sim]`` (keyword arguments override them).
 
-    return newton.solvers.SolverMuJoCo(model, **_solver_options(params, kwargs))
+    ``cap_prints=False`` clears MuJoCo Warp's print bits for a solve or line search that
+    stops at its cap (``sim.solver_cap_prints``); the other overflow prints stay."""
+    import newton
+    from mujoco_warp import OverflowType
+
+    solver = newton.solvers.SolverMuJoCo(model, **_solver_options(params, kwargs))
+    mjw_model = getattr(solver, "mjw_model", None)  # None on MuJoCo C
+    if not cap_prints and mjw_model is not None:
+        # the kernels read the mask when they are built, at the first step
+        opt = mjw_model.opt
+        opt.warn_overflow = int(opt.warn_overflow) & ~int(
+            OverflowType.ITERATIONS | OverflowType.LS_ITERATIONS
+        )
+    return solver
 
 
 def _solver_options(params: RobotParams | None, overrides: dict[str, Any]) -> dict[str, Any]:
