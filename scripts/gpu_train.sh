@@ -20,18 +20,12 @@
 # SKIP_SETUP=1 leaves the kernel cache, the install and warpcache.tgz to the caller
 # (scripts/gpu_train_many.sh runs several of these at once on one GPU).
 set -uo pipefail
-export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
-export WARP_CACHE_PATH="${WARP_CACHE_PATH:-/tmp/warpcache}"
-CACHE="${CACHE:-.gpucache}"; OUT="${OUT:-/tmp/out}"; NAME="${NAME:-full}"; RUN="/tmp/run_$NAME"
-RAW="/tmp/train_raw_$NAME.log"; SETUP=$([ "${SKIP_SETUP:-0}" = 1 ] && echo no || echo yes)
-mkdir -p "$OUT" "$WARP_CACHE_PATH"
+source "$(dirname "$0")/gpu_common.sh"
+NAME="${NAME:-full}"; RUN="/tmp/run_$NAME"; RAW="/tmp/train_raw_$NAME.log"
+SKIP_SETUP="${SKIP_SETUP:-0}"
 # solver warnings and Warp's module-load lines, kept out of the logs
 NOISE="^Module\|linesearch\|warn_overflow\|limit reached"
-if [ "$SETUP" = yes ]; then
-  [ -f "$CACHE/warpcache.tgz" ] && tar xzf "$CACHE/warpcache.tgz" -C "$WARP_CACHE_PATH"
-  python -m pip install -q --upgrade --no-deps --no-build-isolation --target /tmp/site . 2>&1 \
-    | grep -v "already exists" | tail -2
-fi
+[ "$SKIP_SETUP" = 1 ] || unpack_cache_and_install
 START=$(mktemp)  # this call's start, for its own event files
 GPU=$(nvidia-smi --query-gpu=name --format=csv,noheader 2>/dev/null | head -1); echo "$GPU"
 args=(--preset "${PRESET:-gpu}" --device cuda --iterations "${ITERS:-20}" --out "$RUN")
@@ -75,10 +69,7 @@ done
 [ -n "$kept" ] && (cd /tmp && tar czf "$OUT/keep_$NAME.tgz" $kept)
 (cd /tmp && find "run_$NAME" -name 'events.out.*' -newer "$START" -print0 \
   | tar czf "$OUT/events_$NAME.tgz" --null -T -)
-# CUDA binaries only: this host loads the CUBINs it compiles; the PTX twins and the CPU
-# modules (.cpp/.o) of a cache built on the CPU machine are never read here (-30 % size)
-[ "$SETUP" = yes ] && tar czf "$OUT/warpcache.tgz" --exclude='*.ptx' --exclude='*.cpp' \
-  --exclude='*.o' -C "$WARP_CACHE_PATH" . 2>/dev/null
+[ "$SKIP_SETUP" = 1 ] || pack_kernel_cache "$OUT/warpcache.tgz"
 # evaluate_last JSON [eval options...]: last.pt on the GPU, EVAL_EPISODES episodes
 evaluate_last() {
   local json=$1; shift

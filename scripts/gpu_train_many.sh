@@ -9,9 +9,7 @@
 # carries), keep_NAME.tgz for a run with KEEP_<name>, $OUT/logs.tgz (every run's train log,
 # iterations.txt and TensorBoard events) and $OUT/warpcache.tgz: at most 8 files.
 set -uo pipefail
-export PYTHONPATH=/tmp/site:$PWD PYTHONUNBUFFERED=1
-export WARP_CACHE_PATH="${WARP_CACHE_PATH:-/tmp/warpcache}"
-CACHE="${CACHE:-.gpucache}"; OUT="${OUT:-/tmp/out}"; WORK=/tmp/out_many
+WORK=/tmp/out_many
 die() { echo "gpu_train_many: $*" >&2; exit 2; }
 
 IFS=';' read -r -a entries <<< "${RUNS:-}"
@@ -29,10 +27,9 @@ done
 names=$(for e in "${specs[@]}"; do read -r n _ <<< "$e"; echo "$n"; done)
 [ "$(sort <<< "$names" | uniq -d)" = "" ] || die "a run name appears twice in RUNS"
 
-rm -rf "$WORK"; mkdir -p "$OUT" "$WORK" "$WARP_CACHE_PATH"
-[ -f "$CACHE/warpcache.tgz" ] && tar xzf "$CACHE/warpcache.tgz" -C "$WARP_CACHE_PATH"
-python -m pip install -q --upgrade --no-deps --no-build-isolation --target /tmp/site . 2>&1 \
-  | grep -v "already exists" | tail -2
+source "$(dirname "$0")/gpu_common.sh"  # after the checks: bad RUNS touch nothing
+rm -rf "$WORK"; mkdir -p "$WORK"
+unpack_cache_and_install
 pids=()
 for e in "${specs[@]}"; do
   read -r name iters extra <<< "$e"
@@ -51,7 +48,5 @@ for name in $names; do
   tail -4 "$WORK/$name/train_$name.log" 2>/dev/null
 done
 tar czf "$OUT/logs.tgz" -C "$WORK" .
-# CUDA binaries only, as scripts/gpu_train.sh keeps them
-tar czf "$OUT/warpcache.tgz" --exclude='*.ptx' --exclude='*.cpp' --exclude='*.o' \
-  -C "$WARP_CACHE_PATH" . 2>/dev/null
+pack_kernel_cache "$OUT/warpcache.tgz"
 ls -la "$OUT"
