@@ -127,7 +127,8 @@ def test_bench_with_trained_policy_runs_it_in_its_training_env(tmp_path, capsys,
         # the override reached the solver: no world ran more than 7 iterations
         assert 1 <= r["solver_iterations"][k] <= r["solver_iterations_max"][k] <= 7
     load = r["solver_load"]
-    assert load["cap"] == 7 and 1 <= load["slowest_mean"] <= 7
+    # MuJoCo C reads 0 for a world whose last substep had no constraint to solve
+    assert load["cap"] == 7 and 0 <= load["slowest_mean"] <= 7
     assert 0.0 <= load["capped_fraction"] <= 1.0 and "at the cap of 7" in out
     ctl = seen["ctl"]
     assert ctl.policy is not None  # bound to the benchmarked env
