@@ -360,11 +360,15 @@ def bench_worlds(
                 act, contact = net.act_inference(env.obs)
             env.step(act, contact_prob=contact)
 
-    for _ in range(warmup):
-        policy_step()
-    t_pol = _timed(policy_step, steps, env.device)
-    niter["env_policy"] = _solver_iterations(env)
-    load = _solver_load(env, policy_step, steps, cfg.sim.solver_iterations)
+    # --explore's draws from the seed, apart from the caller's random state
+    devices = [] if env.device == "cpu" else [torch.device(env.device)]
+    with torch.random.fork_rng(devices=devices):
+        torch.manual_seed(seed)
+        for _ in range(warmup):
+            policy_step()
+        t_pol = _timed(policy_step, steps, env.device)
+        niter["env_policy"] = _solver_iterations(env)
+        load = _solver_load(env, policy_step, steps, cfg.sim.solver_iterations)
 
     def inference() -> None:
         with torch.inference_mode():
